@@ -1,0 +1,28 @@
+"""Fixtures shared by the whole suite."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _shared_data() -> Path:
+    env = os.environ.get("VISIONMESH_ASSETS")
+    return Path(env).resolve() if env else (REPO.parent / "shared" / "data").resolve()
+
+
+@pytest.fixture(scope="session")
+def shared_data() -> Path:
+    """The real test material (``../shared/data`` or ``$VISIONMESH_ASSETS``)."""
+    path = _shared_data()
+    if not (path / "models").is_dir():
+        pytest.fail(f"test assets not found at {path}; set VISIONMESH_ASSETS")
+    return path
+
+
+@pytest.fixture(scope="session")
+def yolox_model(shared_data: Path) -> Path:
+    return shared_data / "models" / "yolox_nano.onnx"
