@@ -1,0 +1,204 @@
+"""Frame sources: video file, image folder, webcam, network stream, synthetic pattern.
+
+Every source yields BGR images through ``read()``; pacing, encoding and publishing belong to
+the camera service. Problems with what the user named raise ``UsageError`` (one line, exit 2);
+problems met while running (a corrupt frame, a dropped stream) raise ``SourceError`` so the
+service can count them, reconnect, or report them.
+"""
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from shared.settings import UsageError
+
+IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm"}
+STREAM_SCHEMES = ("rtsp://", "rtsps://", "http://", "https://", "rtmp://", "udp://", "tcp://")
+
+
+class SourceError(RuntimeError):
+    """A failure while reading; the service counts it and decides what to do."""
+
+
+class EndOfStream(Exception):
+    pass
+
+
+@dataclass
+class SourceInfo:
+    kind: str
+    fps: float
+    frame_count: int | None
+    """None for endless sources."""
+
+
+class Source:
+    info: SourceInfo
+
+    def read(self) -> np.ndarray:
+        """The next BGR image; EndOfStream at the end, SourceError on failure."""
+        raise NotImplementedError
+
+    def seek(self, frame: int) -> None:
+        """Finite sources only: go to ``frame``."""
+
+    def close(self) -> None:
+        pass
+
+
+class SyntheticSource(Source):
+    """Deterministic moving shapes with the frame number drawn in: tests need no assets."""
+
+    def __init__(self, width: int = 640, height: int = 480, fps: float = 30.0):
+        self.width, self.height = width, height
+        self.index = 0
+        self.info = SourceInfo("synthetic", fps, None)
+
+    def read(self) -> np.ndarray:
+        i = self.index
+        self.index += 1
+        w, h = self.width, self.height
+        img = np.full((h, w, 3), 40, np.uint8)
+        # Three shapes on closed paths with periods that differ, so frames never repeat soon.
+        x = int((i * 4) % (w + 100)) - 50
+        cv2.rectangle(img, (x, h // 4), (x + 80, h // 4 + 120), (0, 200, 255), -1)
+        cx = int(w / 2 + w / 3 * np.cos(i / 25))
+        cy = int(h / 2 + h / 3 * np.sin(i / 25))
+        cv2.circle(img, (cx, cy), 40, (255, 120, 0), -1)
+        y = int((i * 3) % (h + 60)) - 30
+        cv2.rectangle(img, (w - 160, y), (w - 60, y + 60), (80, 255, 80), -1)
+        cv2.putText(img, f"#{i}", (10, h - 20), cv2.FONT_HERSHEY_SIMPLEX, 1.2, (255, 255, 255), 2)
+        return img
+
+
+class VideoSource(Source):
+    """A video file, a webcam or a network stream, through OpenCV's VideoCapture."""
+
+    def __init__(self, spec: str, kind: str):
+        self.spec = spec
+        self.kind = kind
+        self.cap = self._open()
+        fps = self.cap.get(cv2.CAP_PROP_FPS) or 0.0
+        count = int(self.cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
+        self.info = SourceInfo(kind, fps if 0 < fps < 1000 else 30.0,
+                               count if kind == "file" and count > 0 else None)
+        self.position = 0
+
+    def _open(self) -> cv2.VideoCapture:
+        target: int | str = int(self.spec) if self.spec.isdigit() else self.spec
+        params = []
+        if self.kind == "stream":  # bound how long a dead server can stall us
+            params = [cv2.CAP_PROP_OPEN_TIMEOUT_MSEC, 5000, cv2.CAP_PROP_READ_TIMEOUT_MSEC, 5000]
+        cap = cv2.VideoCapture(target, cv2.CAP_ANY, params)
+        if not cap.isOpened():
+            cap.release()
+            raise SourceError(f"cannot open {self.kind} {self.spec}")
+        return cap
+
+    def reopen(self) -> None:
+        self.cap.release()
+        self.cap = self._open()
+
+    def seek(self, frame: int) -> None:
+        if frame > 0:
+            self.cap.set(cv2.CAP_PROP_POS_FRAMES, frame)
+            self.position = frame
+
+    def read(self) -> np.ndarray:
+        ok, img = self.cap.read()
+        if not ok or img is None:
+            if self.kind == "file" and (self.info.frame_count is None or self.position >= self.info.frame_count):
+                raise EndOfStream
+            if self.kind == "file":
+                raise SourceError(f"{self.spec}: cannot decode frame {self.position} of "
+                                  f"{self.info.frame_count} (truncated or corrupt file?)")
+            raise SourceError(f"{self.kind} {self.spec}: read failed")
+        self.position += 1
+        return img
+
+    def close(self) -> None:
+        self.cap.release()
+
+
+class FolderSource(Source):
+    def __init__(self, folder: Path, fps: float = 10.0):
+        self.files = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+        if not self.files:
+            raise UsageError(f"image folder {folder} has no images ({', '.join(sorted(IMAGE_SUFFIXES))})")
+        self.position = 0
+        self.info = SourceInfo("folder", fps, len(self.files))
+
+    def seek(self, frame: int) -> None:
+        self.position = frame
+
+    def read(self) -> np.ndarray:
+        if self.position >= len(self.files):
+            raise EndOfStream
+        path = self.files[self.position]
+        self.position += 1
+        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if img is None:
+            raise SourceError(f"cannot decode image {path}")
+        return img
+
+
+def open_source(spec: str) -> Source:
+    """Recognise ``spec`` and open it; UsageError naming the problem if it cannot be."""
+    if spec == "synthetic" or spec.startswith("synthetic:"):
+        size = spec.partition(":")[2] or "640x480"
+        try:
+            w, h = (int(v) for v in size.lower().split("x"))
+        except ValueError:
+            raise UsageError(f"bad synthetic size {size!r}: expected WxH") from None
+        return SyntheticSource(w, h)
+    if spec.startswith(STREAM_SCHEMES):
+        try:
+            return VideoSource(spec, "stream")
+        except SourceError as exc:
+            raise UsageError(str(exc)) from None
+    if spec.isdigit() or spec.startswith("/dev/video"):
+        try:
+            return VideoSource(spec, "webcam")
+        except SourceError as exc:
+            raise UsageError(f"{exc} (is the device there, and readable?)") from None
+    path = Path(spec).expanduser()
+    if path.is_dir():
+        if not os.access(path, os.R_OK | os.X_OK):
+            raise UsageError(f"image folder {path} is not readable")
+        try:
+            return FolderSource(path)
+        except PermissionError:
+            raise UsageError(f"image folder {path} is not readable") from None
+    if not path.exists():
+        raise UsageError(f"source not found: {spec}")
+    if not os.access(path, os.R_OK):
+        raise UsageError(f"source {spec} is not readable")
+    if path.suffix.lower() in IMAGE_SUFFIXES:
+        raise UsageError(f"source {spec} is a single image; give its folder instead")
+    try:
+        source = VideoSource(str(path), "file")
+    except SourceError:
+        raise UsageError(f"cannot open video {spec}: not a video OpenCV can decode") from None
+    if source.info.frame_count is None:
+        source.close()
+        raise UsageError(f"cannot open video {spec}: it has no frames (corrupt or truncated?)")
+    return source
+
+
+def backoff_delays(first_s: float = 0.5, max_s: float = 10.0):
+    """0.5, 1, 2, 4 ... capped: the waits between reconnect attempts."""
+    delay = first_s
+    while True:
+        yield delay
+        delay = min(delay * 2, max_s)
+
+
+def sleep_until(deadline: float, stop) -> bool:
+    """Sleep until ``deadline`` (monotonic) unless ``stop`` is set; True if stopped."""
+    remaining = deadline - time.monotonic()
+    return stop.wait(remaining) if remaining > 0 else stop.is_set()

@@ -1,0 +1,289 @@
+"""The wire format: every visionmesh message, as msgspec Structs encoded as MessagePack.
+
+This module is the single source of truth. ``visionmesh schema`` prints its JSON Schema and
+``docs/protocol.md`` is generated from it.
+
+Each message travels with a Zenoh encoding ``application/msgpack;visionmesh.<Name>/<version>``.
+A consumer checks that string before decoding, so a payload of the wrong type or version is
+counted and rejected instead of being half-decoded. Field names are plain map keys so that any
+MessagePack library in any language can read them.
+"""
+from __future__ import annotations
+
+import math
+from typing import Annotated, ClassVar, Literal
+
+import msgspec
+from msgspec import Meta, Struct
+
+SCHEMA_PREFIX = "visionmesh."
+MAX_PAYLOAD_BYTES = 32 * 1024 * 1024
+
+Encoding = Literal["bgr8", "rgb8", "mono8", "jpeg"]
+CHANNELS = {"bgr8": 3, "rgb8": 3, "mono8": 1}
+
+NonNegInt = Annotated[int, Meta(ge=0)]
+Dimension = Annotated[int, Meta(ge=1, le=16384)]
+Box = Annotated[list[float], Meta(min_length=4, max_length=4)]
+"""x1, y1, x2, y2 in source-image pixels."""
+
+
+class Message(Struct, kw_only=True, omit_defaults=False):
+    """Base of every message; ``version`` rises on any incompatible change."""
+
+    version: ClassVar[int] = 1
+
+    @classmethod
+    def schema_name(cls) -> str:
+        return f"{SCHEMA_PREFIX}{cls.__name__}/{cls.version}"
+
+    @classmethod
+    def wire_encoding(cls) -> str:
+        return f"application/msgpack;{cls.schema_name()}"
+
+
+class Frame(Message, kw_only=True):
+    """One image. ``seq`` rises by one for every frame a camera publishes."""
+
+    camera_id: str
+    seq: NonNegInt
+    stamp_ns: NonNegInt
+    """Wall-clock capture time (ns since the Unix epoch)."""
+    width: Dimension
+    height: Dimension
+    encoding: Encoding
+    data: memoryview
+    """Pixels row-major, no padding (bgr8/rgb8/mono8), or a JPEG file."""
+    stream: str = ""
+    """Random id of this camera run; lossless credits refer to it."""
+    assignee: str = ""
+    """Lossless mode: the consumer this frame is for. Empty: for everyone (live)."""
+    publish_ns: NonNegInt = 0
+    """When the camera published it, after reading and encoding."""
+
+
+class Detection(Struct, kw_only=True):
+    class_id: NonNegInt
+    label: str
+    score: Annotated[float, Meta(ge=0.0, le=1.0)]
+    box: Box
+
+
+class Detections(Message, kw_only=True):
+    camera_id: str
+    seq: NonNegInt
+    stamp_ns: NonNegInt
+    width: Dimension
+    height: Dimension
+    model: str
+    instance: str
+    """The detector instance that produced it."""
+    preprocess_ms: float
+    inference_ms: float
+    postprocess_ms: float
+    publish_ns: NonNegInt
+    detections: list[Detection]
+
+
+TrackState = Literal["tracked", "lost"]
+
+
+class Track(Struct, kw_only=True):
+    track_id: NonNegInt
+    class_id: NonNegInt
+    label: str
+    score: float
+    box: Box
+    velocity: Annotated[list[float], Meta(min_length=2, max_length=2)]
+    """Box-centre velocity in px/s."""
+    age_s: float
+    hits: NonNegInt
+    state: TrackState
+
+
+class Tracks(Message, kw_only=True):
+    camera_id: str
+    seq: NonNegInt
+    stamp_ns: NonNegInt
+    detections_publish_ns: NonNegInt
+    """``Detections.publish_ns`` of the input, for per-stage latency."""
+    tracking_ms: float
+    publish_ns: NonNegInt
+    tracks: list[Track]
+
+
+EventKind = Literal["new", "update", "end"]
+
+
+class TrackEvent(Message, kw_only=True):
+    """An object's lifecycle: one ``new``, rate-limited ``update``s, one ``end``."""
+
+    camera_id: str
+    event_id: NonNegInt
+    """Rises by one per event of a tracker run; a gap means a lost event."""
+    tracker: str
+    """Tracker instance; with ``event_id`` it identifies an event exactly."""
+    kind: EventKind
+    track_id: NonNegInt
+    class_id: NonNegInt
+    label: str
+    seq: NonNegInt
+    stamp_ns: NonNegInt
+    first_seen_ns: NonNegInt
+    last_seen_ns: NonNegInt
+    frames_seen: NonNegInt
+    best_score: float
+    best_box: Box
+    best_seq: NonNegInt
+    publish_ns: NonNegInt
+    thumbnail_jpeg: bytes = b""
+
+
+class Credit(Message, kw_only=True):
+    """Lossless flow control, consumer → camera. See docs/protocol.md, "Credits"."""
+
+    camera_id: str
+    consumer: str
+    """Stable id of the consumer instance; frames for it carry it as ``assignee``."""
+    free: Annotated[int, Meta(ge=0, le=1024)]
+    """Frames the consumer can take now, beyond those it holds or is processing."""
+    stream: str = ""
+    """The camera run that ``received`` counts ("" before the first frame)."""
+    received: NonNegInt = 0
+    """Frames of ``stream`` assigned to this consumer that it has received so far."""
+    done: list[int] = []
+    """Recently finished seqs (idempotent acknowledgements)."""
+
+
+ServiceKind = Literal["camera", "detector", "tracker", "monitor", "router", "tool"]
+ServiceState = Literal["starting", "ready", "end_of_stream", "stopping", "error"]
+
+
+class Status(Message, kw_only=True):
+    """Heartbeat every service publishes about once a second, and its stats reply."""
+
+    service: ServiceKind
+    instance: str
+    host: str
+    pid: int
+    state: ServiceState
+    started_ns: NonNegInt
+    stamp_ns: NonNegInt
+    counters: dict[str, int] = {}
+    gauges: dict[str, float] = {}
+    info: dict[str, str] = {}
+    """Free-form details: camera ids, model name, last error, end-of-stream seq."""
+
+
+MESSAGE_TYPES: tuple[type[Message], ...] = (Frame, Detections, Tracks, TrackEvent, Credit, Status)
+_BY_ENCODING = {t.wire_encoding(): t for t in MESSAGE_TYPES}
+_ENCODER = msgspec.msgpack.Encoder()
+_DECODERS = {t: msgspec.msgpack.Decoder(t) for t in MESSAGE_TYPES}
+
+
+class DecodeError(ValueError):
+    """A payload that is not a valid message of the expected type; counted, never fatal."""
+
+
+def encode(msg: Message) -> bytes:
+    return _ENCODER.encode(msg)
+
+
+def type_for_encoding(encoding: str) -> type[Message] | None:
+    return _BY_ENCODING.get(encoding)
+
+
+def decode(payload, expected: type[Message], encoding: str | None = None,
+           max_bytes: int = MAX_PAYLOAD_BYTES):
+    """Decode ``payload`` (bytes-like) as ``expected`` or raise DecodeError.
+
+    The size limit is checked before any decoding; the semantic checks afterwards catch what
+    the type system cannot (a frame whose data does not fit its size, a NaN box).
+    """
+    size = len(payload)
+    if size > max_bytes:
+        raise DecodeError(f"payload of {size} bytes is over the {max_bytes}-byte limit")
+    if encoding is not None and encoding != expected.wire_encoding():
+        raise DecodeError(f"expected {expected.wire_encoding()}, got {encoding!r}")
+    try:
+        msg = _DECODERS[expected].decode(payload)
+    except (msgspec.DecodeError, msgspec.ValidationError) as exc:
+        raise DecodeError(f"{expected.__name__}: {exc}") from None
+    check = _CHECKS.get(expected)
+    if check is not None:
+        check(msg)
+    return msg
+
+
+def _check_frame(frame: Frame) -> None:
+    channels = CHANNELS.get(frame.encoding)
+    if channels is not None:
+        expected = frame.width * frame.height * channels
+        if len(frame.data) != expected:
+            raise DecodeError(
+                f"Frame: {frame.width}x{frame.height} {frame.encoding} needs {expected} bytes,"
+                f" got {len(frame.data)}")
+    elif len(frame.data) < 4 or bytes(frame.data[:2]) != b"\xff\xd8":
+        raise DecodeError("Frame: jpeg data does not start with a JPEG marker")
+
+
+def _check_box(box: list[float], width: int, height: int, what: str) -> None:
+    x1, y1, x2, y2 = box
+    if not all(math.isfinite(v) for v in box):
+        raise DecodeError(f"{what}: box {box} is not finite")
+    if x2 < x1 or y2 < y1 or x1 < -1 or y1 < -1 or x2 > width + 1 or y2 > height + 1:
+        raise DecodeError(f"{what}: box {box} is inverted or outside {width}x{height}")
+
+
+def _check_detections(msg: Detections) -> None:
+    for det in msg.detections:
+        if not math.isfinite(det.score):
+            raise DecodeError(f"Detections: score {det.score} is not finite")
+        _check_box(det.box, msg.width, msg.height, "Detections")
+
+
+def _check_tracks(msg: Tracks) -> None:
+    for track in msg.tracks:
+        if not all(math.isfinite(v) for v in (*track.box, *track.velocity, track.score)):
+            raise DecodeError("Tracks: non-finite value")
+
+
+def _check_event(msg: TrackEvent) -> None:
+    if not all(math.isfinite(v) for v in (*msg.best_box, msg.best_score)):
+        raise DecodeError("TrackEvent: non-finite value")
+    if msg.last_seen_ns < msg.first_seen_ns:
+        raise DecodeError("TrackEvent: last_seen_ns before first_seen_ns")
+
+
+_CHECKS = {Frame: _check_frame, Detections: _check_detections, Tracks: _check_tracks,
+           TrackEvent: _check_event}
+
+
+def json_schema() -> dict:
+    """JSON Schema of every message, keyed by schema name under ``$defs``."""
+    _, components = msgspec.json.schema_components(MESSAGE_TYPES, ref_template="#/$defs/{name}")
+    for t in MESSAGE_TYPES:
+        components[t.__name__]["x-visionmesh-encoding"] = t.wire_encoding()
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": "visionmesh messages",
+        "$defs": components,
+    }
+
+
+def to_builtins(msg: Message, summarize_data: bool = True) -> dict:
+    """A JSON-friendly dict, with frame pixels summarised (for echo, logs and docs)."""
+    out = msgspec.to_builtins(msg, enc_hook=_enc_hook)
+    out["type"] = type(msg).__name__
+    if summarize_data:
+        for field in ("data", "thumbnail_jpeg"):
+            raw = getattr(msg, field, None)
+            if raw is not None:
+                out[field] = f"<{len(raw)} bytes>"
+    return out
+
+
+def _enc_hook(obj):
+    if isinstance(obj, memoryview):
+        return bytes(obj)
+    raise NotImplementedError(type(obj))

@@ -1,0 +1,157 @@
+"""What every service process shares: its identity, counters, readiness, heartbeat and stats.
+
+A service is ready (its liveliness token exists) only once ``ready()`` is called: model loaded,
+source opened. The Status heartbeat goes out about once a second, and the same Status answers
+a query on the stats key, so ``visionmesh list/stats`` and the monitor need nothing else.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import socket
+import threading
+import time
+from collections import defaultdict
+
+import zenoh
+
+from shared import messages as m
+from shared.keys import Keys
+from shared.settings import CommonSettings
+
+log = logging.getLogger("visionmesh")
+
+
+def setup_logging(level: str) -> None:
+    logging.basicConfig(level=level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
+
+
+def default_instance(kind: str) -> str:
+    host = socket.gethostname().split(".")[0] or "host"
+    return f"{kind}-{host}-{os.getpid()}"
+
+
+class RateLimitedLog:
+    """At most one line per ``interval_s`` per key; the lines held back are counted in the next."""
+
+    def __init__(self, logger: logging.Logger, interval_s: float = 5.0):
+        self._logger = logger
+        self._interval = interval_s
+        self._last: dict[str, float] = {}
+        self._held: dict[str, int] = defaultdict(int)
+        self._lock = threading.Lock()
+
+    def warning(self, key: str, message: str) -> None:
+        now = time.monotonic()
+        with self._lock:
+            if now - self._last.get(key, -1e9) < self._interval:
+                self._held[key] += 1
+                return
+            self._last[key] = now
+            held = self._held.pop(key, 0)
+        suffix = f" ({held} more since last report)" if held else ""
+        self._logger.warning("%s%s", message, suffix)
+
+
+class Service:
+    """Identity, counters and the status plumbing of one service process."""
+
+    def __init__(self, session: zenoh.Session, kind: str, settings: CommonSettings):
+        self.session = session
+        self.kind = kind
+        self.settings = settings
+        self.keys = Keys(settings.prefix)
+        self.instance = settings.instance or default_instance(kind)
+        self.log = logging.getLogger(f"visionmesh.{kind}")
+        self.warn = RateLimitedLog(self.log)
+        self.max_payload = int(settings.max_payload_mb * 1024 * 1024)
+        self.state = "starting"
+        self.counters: dict[str, int] = defaultdict(int)
+        self.gauges: dict[str, float] = {}
+        self.info: dict[str, str] = {}
+        self.started_ns = time.time_ns()
+        self.stop_event = threading.Event()
+        self._token = None
+        self._status_pub = session.declare_publisher(
+            self.keys.status(kind, self.instance), encoding=zenoh.Encoding(m.Status.wire_encoding()))
+        self._stats_queryable = session.declare_queryable(
+            self.keys.stats(kind, self.instance), self._on_stats_query)
+        self._heartbeat = threading.Thread(target=self._heartbeat_loop, name="heartbeat", daemon=True)
+        self._heartbeat.start()
+
+    # -- lifecycle ---------------------------------------------------------------------------
+    def ready(self) -> None:
+        self.state = "ready"
+        if self._token is None:
+            self._token = self.session.liveliness().declare_token(
+                self.keys.liveliness(self.kind, self.instance))
+        self.publish_status()
+        self.log.info("%s %s ready", self.kind, self.instance)
+
+    def install_signal_handlers(self) -> None:
+        def stop(signum, _frame):
+            self.log.info("signal %d: stopping", signum)
+            self.stop_event.set()
+        signal.signal(signal.SIGTERM, stop)
+        signal.signal(signal.SIGINT, stop)
+
+    def close(self) -> None:
+        self.stop_event.set()
+        if self.state not in ("end_of_stream", "error"):
+            self.state = "stopping"
+        self.publish_status()
+        if self._token is not None:
+            self._token.undeclare()
+            self._token = None
+        self._heartbeat.join(timeout=2)
+
+    # -- transport -------------------------------------------------------------------------
+    def publisher(self, key: str, msg_type: type[m.Message], *, lossless: bool = False,
+                  express: bool = False):
+        """Lossless streams block rather than drop; live ones drop rather than queue."""
+        return self.session.declare_publisher(
+            key, encoding=zenoh.Encoding(msg_type.wire_encoding()), express=express,
+            reliability=zenoh.Reliability.RELIABLE,
+            congestion_control=zenoh.CongestionControl.BLOCK if lossless else zenoh.CongestionControl.DROP)
+
+    # -- decoding ----------------------------------------------------------------------------
+    def decode(self, sample: zenoh.Sample, expected: type[m.Message]):
+        """The message in ``sample``, or None after counting and (rate-limited) logging why."""
+        try:
+            payload = sample.payload
+            if len(payload) > self.max_payload:  # before copying or decoding anything
+                raise m.DecodeError(f"payload of {len(payload)} bytes is over the "
+                                    f"{self.max_payload}-byte limit")
+            return m.decode(payload.to_bytes(), expected, str(sample.encoding), self.max_payload)
+        except m.DecodeError as exc:
+            self.counters["decode_errors"] += 1
+            self.warn.warning(f"decode:{sample.key_expr}", f"rejected message on {sample.key_expr}: {exc}")
+            return None
+
+    # -- status ------------------------------------------------------------------------------
+    def status(self) -> m.Status:
+        return m.Status(
+            service=self.kind, instance=self.instance, host=socket.gethostname(), pid=os.getpid(),
+            state=self.state, started_ns=self.started_ns, stamp_ns=time.time_ns(),
+            counters=dict(self.counters), gauges=dict(self.gauges), info=dict(self.info))
+
+    def publish_status(self) -> None:
+        try:
+            self._status_pub.put(m.encode(self.status()))
+        except Exception as exc:  # a closing session must not take the service down
+            self.log.debug("status not published: %s", exc)
+
+    def _on_stats_query(self, query: zenoh.Query) -> None:
+        params = str(query.parameters)
+        if "reset" in params.split(";"):
+            self.on_reset()
+        query.reply(query.key_expr, m.encode(self.status()),
+                    encoding=zenoh.Encoding(m.Status.wire_encoding()))
+
+    def on_reset(self) -> None:
+        """Called for a stats query with ``?reset``; services with resettable counts override."""
+
+    def _heartbeat_loop(self) -> None:
+        while not self.stop_event.wait(1.0):
+            self.publish_status()

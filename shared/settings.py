@@ -1,0 +1,197 @@
+"""Settings: one msgspec Struct per service, filled from defaults < TOML < env < CLI flags.
+
+The Struct is the single source of truth: its fields become the CLI flags (with the help text of
+their ``Meta(description=...)``), the ``VISIONMESH_<FIELD>`` environment variables and the TOML
+keys, and msgspec validates the merged result. Any problem is one line naming the field.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tomllib
+import typing
+from pathlib import Path
+from typing import Annotated, Any, Literal, get_args, get_origin
+
+import msgspec
+from msgspec import Meta
+
+ENV_PREFIX = "VISIONMESH_"
+
+
+class UsageError(Exception):
+    """Bad flag, setting, model or source: one line on stderr, exit code 2, no traceback."""
+
+
+def _desc(text: str, **meta) -> Meta:
+    return Meta(description=text, **meta)
+
+
+def doc(tp, text: str, **meta):
+    """``Annotated[tp, Meta(description=text)]``: a settings field with its help text."""
+    return Annotated[tp, _desc(text, **meta)]
+
+
+SHORT_FLAGS = {"connect": "-e", "listen": "-l", "zenoh_mode": "-m", "config": "-c"}
+
+
+class CommonSettings(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
+    """Options every service shares: key prefix and the Zenoh session."""
+
+    prefix: doc(str, "key-expression prefix; deployments with different prefixes never mix") = "vm"
+    instance: doc(str, "instance name of this service (default: <service>-<host>-<pid>)") = ""
+    connect: doc(list[str], "Zenoh endpoints to connect to, e.g. tcp/127.0.0.1:7447") = []
+    listen: doc(list[str], "Zenoh endpoints to listen on, e.g. tcp/127.0.0.1:7447") = []
+    zenoh_mode: doc(Literal["peer", "client", "router"], "Zenoh session mode") = "peer"
+    config: doc(str, "Zenoh configuration file (JSON5), applied before the other flags") = ""
+    multicast_scouting: doc(bool, "Zenoh multicast scouting (off: explicit endpoints only)") = True
+    cfg: doc(list[str], "raw Zenoh config entries KEY:VALUE (VALUE is JSON5), repeatable") = []
+    shm: doc(bool, "Zenoh shared memory between processes on one host") = True
+    tls_root_ca: doc(str, "CA certificate (PEM) that signs the peers' certificates") = ""
+    tls_cert: doc(str, "this service's TLS certificate (PEM), for mutual TLS") = ""
+    tls_key: doc(str, "this service's TLS private key (PEM), for mutual TLS") = ""
+    max_payload_mb: doc(float, "reject incoming messages larger than this", gt=0) = 32.0
+    log_level: doc(Literal["debug", "info", "warning", "error"], "log level") = "info"
+
+
+def _hints(cls) -> dict[str, Any]:
+    return typing.get_type_hints(cls, include_extras=True)
+
+
+def _unwrap(tp):
+    """(base type, description) of an Annotated field type."""
+    desc = ""
+    if get_origin(tp) is Annotated:
+        base, *extras = get_args(tp)
+        for extra in extras:
+            if isinstance(extra, Meta) and extra.description:
+                desc = extra.description
+        tp = base
+    return tp, desc
+
+
+def _is_list(tp) -> bool:
+    return get_origin(tp) is list
+
+
+def _flag(name: str) -> str:
+    return "--" + ("mode" if name == "zenoh_mode" else name).replace("_", "-")
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with the house error style: one line, exit code 2."""
+
+    def error(self, message: str):
+        raise UsageError(message)
+
+
+def new_parser(prog: str, description: str) -> argparse.ArgumentParser:
+    return _Parser(prog=prog, description=description,
+                   formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+
+
+def add_flags(parser: argparse.ArgumentParser, cls, skip: tuple[str, ...] = ()) -> None:
+    """One flag per settings field. Flags default to None so only given ones override."""
+    parser.add_argument("--settings", metavar="FILE.toml",
+                        help=f"settings file (TOML); also ${ENV_PREFIX}SETTINGS")
+    for field in msgspec.structs.fields(cls):
+        if field.name in skip:
+            continue
+        tp, desc = _unwrap(_hints(cls)[field.name])
+        names = [_flag(field.name)]
+        if field.name in SHORT_FLAGS:
+            names.insert(0, SHORT_FLAGS[field.name])
+        default = field.default if field.default is not msgspec.NODEFAULT else None
+        help_text = f"{desc} (default: {default!r}; env {ENV_PREFIX}{field.name.upper()})"
+        help_text = help_text.replace("%", "%%")
+        kwargs: dict[str, Any] = {"dest": field.name, "default": None, "help": help_text}
+        if tp is bool:
+            parser.add_argument(*names, action=argparse.BooleanOptionalAction, **kwargs)
+        elif _is_list(tp):
+            parser.add_argument(*names, action="append", metavar="VALUE", **kwargs)
+        elif get_origin(tp) is Literal:
+            parser.add_argument(*names, choices=[str(a) for a in get_args(tp)], **kwargs)
+        else:
+            parser.add_argument(*names, metavar=field.name.upper(), **kwargs)
+
+
+def _split_list(values) -> list[str]:
+    out: list[str] = []
+    for value in values if isinstance(values, list) else [values]:
+        out.extend(v.strip() for v in str(value).split(",") if v.strip())
+    return out
+
+
+def _from_env(cls, env) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    hints = _hints(cls)
+    for field in msgspec.structs.fields(cls):
+        raw = env.get(ENV_PREFIX + field.name.upper())
+        if raw is None:
+            continue
+        tp, _ = _unwrap(hints[field.name])
+        out[field.name] = _split_list(raw) if _is_list(tp) else raw
+    return out
+
+
+def _from_toml(path: str, section: str) -> dict[str, Any]:
+    try:
+        data = tomllib.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise UsageError(f"settings file not found: {path}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise UsageError(f"cannot read settings file {path}: {exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise UsageError(f"malformed TOML in {path}: {exc}") from None
+    # Top-level keys apply to every service; a [section] table overrides them for one.
+    merged = {k: v for k, v in data.items() if not isinstance(v, dict)}
+    merged.update(data.get(section, {}))
+    return merged
+
+
+def load(cls, section: str, args: argparse.Namespace | None = None, env=None):
+    """Merge defaults < TOML < env < flags and validate into ``cls``."""
+    env = os.environ if env is None else env
+    flags = {k: v for k, v in vars(args).items() if v is not None} if args is not None else {}
+    merged: dict[str, Any] = {}
+    toml_path = flags.pop("settings", None) or env.get(ENV_PREFIX + "SETTINGS")
+    if toml_path:
+        merged.update(_from_toml(toml_path, section))
+    merged.update(_from_env(cls, env))
+    names = {f.name for f in msgspec.structs.fields(cls)}
+    hints = _hints(cls)
+    for key, value in flags.items():
+        if key in names:
+            merged[key] = _split_list(value) if _is_list(_unwrap(hints[key])[0]) else value
+    try:
+        return msgspec.convert(merged, cls, strict=False)
+    except msgspec.ValidationError as exc:
+        raise UsageError(f"invalid setting: {_describe(exc)}") from None
+
+
+def _describe(exc: msgspec.ValidationError) -> str:
+    """'Expected `int`, got `str` - at `$.fps`' -> 'fps: Expected `int`, got `str`'."""
+    text = str(exc)
+    if " - at `$." in text:
+        problem, _, where = text.rpartition(" - at `$.")
+        return f"{where.rstrip('`')}: {problem}"
+    if text.startswith("Object contains unknown field"):
+        return "unknown setting " + text.split("`")[1]
+    return text
+
+
+def reference(cls) -> list[tuple[str, str, str, str]]:
+    """(flag, env, default, description) rows for the README's configuration reference."""
+    rows = []
+    for field in msgspec.structs.fields(cls):
+        _, desc = _unwrap(_hints(cls)[field.name])
+        default = field.default if field.default is not msgspec.NODEFAULT else ""
+        rows.append((_flag(field.name), ENV_PREFIX + field.name.upper(), repr(default), desc))
+    return rows
+
+
+def fail(prog: str, message: str) -> typing.NoReturn:
+    print(f"{prog}: error: {message}", file=sys.stderr)
+    raise SystemExit(2)
+

@@ -1,0 +1,109 @@
+"""The one place that turns settings into a Zenoh config and opens the session.
+
+Flag names follow zenoh-python's examples (-e/--connect, -l/--listen, -m/--mode, -c/--config,
+--no-multicast-scouting, --cfg KEY:VALUE). Shared memory stays on (zenoh's default), since
+frames between processes on one host go through it; ``--no-shm`` exists for measuring.
+"""
+from __future__ import annotations
+
+import contextlib
+import json
+import re
+
+import zenoh
+
+from shared.settings import CommonSettings, UsageError
+
+_ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream|unixpipe|serial)/\S+$")
+_HOST_PORT = re.compile(r"^(\[[0-9a-fA-F:]+\]|[^:\s/\[\]]+):(\d{1,5})$")
+
+
+def check_endpoint(endpoint: str) -> str:
+    """Reject what zenoh would only reject later with a long message."""
+    locator = endpoint.split("#", 1)[0].split("?", 1)[0]
+    if not _ENDPOINT.match(locator):
+        raise UsageError(f"bad endpoint {endpoint!r}: expected PROTO/HOST:PORT, e.g. tcp/127.0.0.1:7447")
+    proto, _, address = locator.partition("/")
+    if proto in ("tcp", "udp", "tls", "quic", "ws"):
+        match = _HOST_PORT.match(address)
+        if not match or not 0 <= int(match.group(2)) <= 65535:
+            raise UsageError(f"bad endpoint {endpoint!r}: expected {proto}/HOST:PORT with a port 0-65535")
+    return endpoint
+
+
+def _json5_value(text: str):
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text  # a bare string, as zenoh's examples accept
+
+
+def build_config(s: CommonSettings) -> zenoh.Config:
+    if s.config:
+        try:
+            conf = zenoh.Config.from_file(s.config)
+        except Exception as exc:  # zenoh raises ZError with a multi-line text
+            raise UsageError(f"bad Zenoh config file {s.config}: {str(exc).splitlines()[0]}") from None
+    else:
+        conf = zenoh.Config()
+
+    def insert(key: str, value) -> None:
+        try:
+            conf.insert_json5(key, json.dumps(value))
+        except Exception as exc:
+            raise UsageError(f"bad Zenoh config {key}={value!r}: {str(exc).splitlines()[0]}") from None
+
+    insert("mode", s.zenoh_mode)
+    if s.connect:
+        insert("connect/endpoints", [check_endpoint(e) for e in s.connect])
+    if s.listen:
+        insert("listen/endpoints", [check_endpoint(e) for e in s.listen])
+    if not s.multicast_scouting:
+        insert("scouting/multicast/enabled", False)
+    if not s.shm:
+        insert("transport/shared_memory/enabled", False)
+    tls = _tls_config(s)
+    if tls:
+        insert("transport/link/tls", tls)
+    for entry in s.cfg:
+        key, sep, value = entry.partition(":")
+        if not sep or not key:
+            raise UsageError(f"bad --cfg {entry!r}: expected KEY:VALUE")
+        insert(key, _json5_value(value))
+    return conf
+
+
+def _tls_config(s: CommonSettings) -> dict:
+    """TLS link settings; with a certificate and key given, peers must present theirs too."""
+    tls: dict = {}
+    if s.tls_root_ca:
+        tls["root_ca_certificate"] = s.tls_root_ca
+    if bool(s.tls_cert) != bool(s.tls_key):
+        raise UsageError("TLS needs both --tls-cert and --tls-key")
+    if s.tls_cert:
+        tls.update(listen_certificate=s.tls_cert, listen_private_key=s.tls_key,
+                   connect_certificate=s.tls_cert, connect_private_key=s.tls_key,
+                   enable_mtls=True)
+    return tls
+
+
+@contextlib.contextmanager
+def open_session(s: CommonSettings):
+    """``with open_session(settings) as session:`` – always closed, so the process can exit."""
+    conf = build_config(s)
+    try:
+        session = zenoh.open(conf)
+    except Exception as exc:
+        raise UsageError(f"cannot open Zenoh session: {_first_line(exc)}") from None
+    try:
+        yield session
+    finally:
+        session.close()
+
+
+def _first_line(exc: Exception) -> str:
+    text = str(exc).strip()
+    if "address already in use" in text.lower():
+        match = re.search(r"bound to (\S+?):? \[", text)
+        return f"address already in use: {match.group(1) if match else text[:120]}"
+    return text.splitlines()[0][:200] if text else type(exc).__name__
