@@ -26,3 +26,15 @@ def shared_data() -> Path:
 @pytest.fixture(scope="session")
 def yolox_model(shared_data: Path) -> Path:
     return shared_data / "models" / "yolox_nano.onnx"
+
+
+@pytest.fixture
+def mesh(tmp_path):
+    """A private router on a free port; every service a test starts connects to it."""
+    from tests.harness import Mesh
+
+    mesh = Mesh(tmp_path)
+    try:
+        yield mesh
+    finally:
+        mesh.close()

@@ -1,0 +1,237 @@
+"""``visionmesh detector``: frames in, Detections out, never blocking a Zenoh callback.
+
+Live flow: the newest frame per camera wins (older ones are counted as skipped).
+Lossless flow: the detector takes part in the camera's credit protocol (shared/credits.py):
+it only receives frames assigned to it, never more than its window, and asks for the next
+while it works on the current one, so it is never idle while frames wait.
+"""
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from collections import deque
+from typing import Literal
+
+import cv2
+import numpy as np
+import zenoh
+
+from services.detector.model import ModelError, load_model
+from shared import assets, messages as m
+from shared.credits import DEFAULT_WINDOW, CreditGiver
+from shared.handlers import LatestPerKey
+from shared.service import Service
+from shared.settings import CommonSettings, UsageError, add_flags, doc, load
+from shared.zsession import open_session
+
+
+class DetectorSettings(CommonSettings, kw_only=True, forbid_unknown_fields=True):
+    model: doc(str, "ONNX model (YOLOX, Ultralytics YOLOv8/11, or end-to-end); default:"
+               " YOLOX-Nano from the asset cache") = ""
+    assets: doc(str, "assets folder (models/, videos/) used instead of the download cache") = ""
+    labels: doc(str, "labels file, one name a line, when the model has none") = ""
+    score: doc(float, "score threshold", ge=0, le=1) = 0.3
+    iou: doc(float, "NMS IoU threshold", ge=0, le=1) = 0.45
+    per_class_nms: doc(bool, "NMS per class instead of class-agnostic") = False
+    max_det: doc(int, "most detections per frame", ge=1) = 300
+    classes: doc(list[str], "keep only these class names (comma-separated)") = []
+    threads: doc(int | None, "onnxruntime intra-op threads (default: onnxruntime's)") = None
+    providers: doc(list[str], "onnxruntime execution providers, in order (default: CPU)") = []
+    flow: doc(Literal["live", "lossless"], "live: newest frame wins; lossless: credits") = "live"
+    cameras: doc(list[str], "camera ids to serve (default: all)") = []
+    window: doc(int, "lossless: frames asked for ahead", ge=1, le=64) = DEFAULT_WINDOW
+    credit_interval_s: doc(float, "lossless: credit refresh period", gt=0) = 0.25
+
+
+def frame_image(frame: m.Frame) -> np.ndarray:
+    """BGR pixels of a frame, without copying raw bgr8 data."""
+    if frame.encoding == "jpeg":
+        img = cv2.imdecode(np.frombuffer(frame.data, np.uint8), cv2.IMREAD_COLOR)
+        if img is None:
+            raise m.DecodeError("Frame: undecodable JPEG")
+        return img
+    channels = m.CHANNELS[frame.encoding]
+    img = np.frombuffer(frame.data, np.uint8).reshape(frame.height, frame.width, channels)
+    if frame.encoding == "rgb8":
+        return cv2.cvtColor(img, cv2.COLOR_RGB2BGR)
+    if frame.encoding == "mono8":
+        return cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+    return img
+
+
+class DetectorService:
+    def __init__(self, session: zenoh.Session, s: DetectorSettings, detector):
+        self.s = s
+        self.session = session
+        self.detector = detector
+        self.svc = Service(session, "detector", s)
+        self.class_filter = detector.class_ids_for(s.classes) if s.classes else None
+        self.lossless = s.flow == "lossless"
+        self.me = self.svc.instance.encode()
+        self.publishers: dict[str, zenoh.Publisher] = {}
+        self.credit_pubs: dict[str, zenoh.Publisher] = {}
+        self.givers: dict[str, CreditGiver] = {}
+        self.givers_lock = threading.Lock()
+        self.inference_ms: deque[float] = deque(maxlen=200)
+        self.svc.info.update(model=detector.name, family=detector.family, flow=s.flow,
+                             providers=",".join(detector.session.get_providers()))
+        frames_key = self.svc.keys.frame("*")
+        if self.lossless:
+            self.inbox: queue.SimpleQueue = queue.SimpleQueue()
+            self._frame_sub = session.declare_subscriber(frames_key, self._on_assigned_frame)
+            self._camera_sub = session.liveliness().declare_subscriber(
+                self.svc.keys.liveliness("camera", "*"), self._on_camera, history=True)
+        else:
+            self.latest = LatestPerKey()
+            self._frame_sub = session.declare_subscriber(frames_key, self.latest)
+            self._camera_sub = None
+
+    def _serves(self, camera_id: str) -> bool:
+        return not self.s.cameras or camera_id in self.s.cameras
+
+    # -- callbacks -----------------------------------------------------------------------------
+    def _on_assigned_frame(self, sample: zenoh.Sample) -> None:
+        # The assignee rides in the attachment, so frames for other replicas cost nothing.
+        attachment = sample.attachment
+        if attachment is not None and attachment.to_bytes() == self.me:
+            self.inbox.put(sample)
+
+    def _on_camera(self, sample: zenoh.Sample) -> None:
+        try:
+            _, camera_id = self.svc.keys.parse_service(sample.key_expr)
+        except ValueError:
+            return
+        if not self._serves(camera_id):
+            return
+        with self.givers_lock:
+            if sample.kind == zenoh.SampleKind.PUT and camera_id not in self.givers:
+                self.givers[camera_id] = CreditGiver(camera_id, self.svc.instance, self.s.window)
+                self.credit_pubs[camera_id] = self.svc.publisher(
+                    self.svc.keys.credit(camera_id), m.Credit, express=True)
+            elif sample.kind == zenoh.SampleKind.DELETE:
+                self.givers.pop(camera_id, None)
+                self.credit_pubs.pop(camera_id, None)
+        self._send_credits()
+
+    def _send_credits(self, only: str | None = None) -> None:
+        with self.givers_lock:
+            for camera_id, giver in self.givers.items():
+                if only is None or camera_id == only:
+                    self.credit_pubs[camera_id].put(m.encode(giver.credit()))
+
+    # -- work ----------------------------------------------------------------------------------
+    def _next_sample(self, timeout: float):
+        if self.lossless:
+            try:
+                return self.inbox.get(timeout=timeout)
+            except queue.Empty:
+                return None
+        return self.latest.take(timeout)
+
+    def run(self) -> int:
+        self.svc.ready()
+        last_credit = 0.0
+        window_t, window_n = time.monotonic(), 0
+        while not self.svc.stop_event.is_set():
+            if self.lossless and time.monotonic() - last_credit >= self.s.credit_interval_s:
+                self._send_credits()
+                last_credit = time.monotonic()
+            sample = self._next_sample(0.05)
+            if sample is None:
+                continue
+            frame = self.svc.decode(sample, m.Frame)
+            if frame is None or not self._serves(frame.camera_id):
+                continue
+            if self.lossless:
+                with self.givers_lock:
+                    giver = self.givers.get(frame.camera_id)
+                    if giver is None:  # frames before the camera's token reached us
+                        giver = self.givers[frame.camera_id] = CreditGiver(
+                            frame.camera_id, self.svc.instance, self.s.window)
+                        self.credit_pubs[frame.camera_id] = self.svc.publisher(
+                            self.svc.keys.credit(frame.camera_id), m.Credit, express=True)
+                    giver.on_frame(frame.stream)
+            self._process(frame)
+            if self.lossless:
+                with self.givers_lock:
+                    self.givers[frame.camera_id].on_done(frame.seq)
+                self._send_credits(frame.camera_id)
+                last_credit = time.monotonic()
+            window_n += 1
+            now = time.monotonic()
+            if now - window_t >= 1.0:
+                self.svc.gauges["fps"] = window_n / (now - window_t)
+                window_t, window_n = now, 0
+                self._update_gauges()
+        return 0
+
+    def _process(self, frame: m.Frame) -> None:
+        try:
+            image = frame_image(frame)
+        except m.DecodeError as exc:
+            self.svc.counters["decode_errors"] += 1
+            self.svc.warn.warning("jpeg", f"rejected frame {frame.camera_id}/{frame.seq}: {exc}")
+            return
+        s = self.s
+        result = self.detector.detect(image, score=s.score, iou=s.iou, agnostic=not s.per_class_nms,
+                                      max_det=s.max_det, classes=self.class_filter)
+        t = result.timings
+        self.inference_ms.append(t.inference_ms)
+        msg = m.Detections(
+            camera_id=frame.camera_id, seq=frame.seq, stamp_ns=frame.stamp_ns, width=frame.width,
+            height=frame.height, model=self.detector.name, instance=self.svc.instance,
+            preprocess_ms=t.preprocess_ms, inference_ms=t.inference_ms,
+            postprocess_ms=t.postprocess_ms, publish_ns=time.time_ns(),
+            detections=[m.Detection(class_id=int(c), label=self.detector.labels[int(c)],
+                                    score=float(sc), box=[float(v) for v in box])
+                        for box, sc, c in zip(result.boxes, result.scores, result.class_ids)])
+        pub = self.publishers.get(frame.camera_id)
+        if pub is None:
+            pub = self.publishers[frame.camera_id] = self.svc.publisher(
+                self.svc.keys.detections(frame.camera_id), m.Detections, lossless=self.lossless)
+        pub.put(m.encode(msg))
+        self.svc.counters["frames_detected"] += 1
+
+    def _update_gauges(self) -> None:
+        if self.inference_ms:
+            values = np.fromiter(self.inference_ms, float)
+            self.svc.gauges["inference_ms_mean"] = float(values.mean())
+            self.svc.gauges["inference_ms_p95"] = float(np.percentile(values, 95))
+        if not self.lossless:
+            self.svc.counters["frames_skipped"] = self.latest.replaced
+
+    def close(self) -> None:
+        self._frame_sub.undeclare()
+        if self._camera_sub is not None:
+            self._camera_sub.undeclare()
+        self.svc.close()
+
+
+def open_detector(s: DetectorSettings):
+    path = s.model or str(assets.resolve("yolox_nano", s.assets or None))
+    try:
+        detector = load_model(path, threads=s.threads, providers=s.providers or None,
+                              labels=s.labels or None)
+        if s.classes:
+            detector.class_ids_for(s.classes)
+    except (ModelError, ValueError) as exc:
+        raise UsageError(str(exc)) from None
+    detector.warmup(2)
+    return detector
+
+
+def add_arguments(parser) -> None:
+    add_flags(parser, DetectorSettings)
+
+
+def main(args) -> int:
+    s = load(DetectorSettings, "detector", args)
+    detector = open_detector(s)
+    with open_session(s) as session:
+        service = DetectorService(session, s, detector)
+        service.svc.install_signal_handlers()
+        try:
+            return service.run()
+        finally:
+            service.close()

@@ -1,0 +1,202 @@
+"""``visionmesh up``: the whole pipeline on one machine, no router, no docker.
+
+Every child is a Zenoh peer that listens on its own loopback port and connects to all the
+others, with multicast scouting off, so two ``up`` runs on one machine never see each other.
+"""
+from __future__ import annotations
+
+import importlib.util
+import json
+import shlex
+import signal
+import socket
+import sys
+import threading
+import time
+from typing import Literal
+
+import msgspec
+import zenoh
+
+from services.supervisor import Child, Supervisor
+from shared import assets, messages as m
+from shared.keys import Keys
+from shared.settings import UsageError, add_flags, doc, load
+
+
+class UpSettings(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
+    source: doc(str, "camera source (see 'visionmesh camera --help'); 'demo': the demo video") = "demo"
+    model: doc(str, "ONNX model; default: YOLOX-Nano from the asset cache") = ""
+    assets: doc(str, "assets folder (models/, videos/) used instead of the download cache") = ""
+    mode: doc(Literal["live", "lossless"], "flow: live (newest frame wins) or lossless") = "live"
+    loop: doc(bool, "start the source again at its end (--no-loop: the run ends with it)") = True
+    fps: doc(float | None, "camera rate (default: the source's own; lossless: as fast as possible)") = None
+    camera_id: doc(str, "camera id") = "cam0"
+    replicas: doc(int, "detector processes sharing the work", ge=1, le=16) = 1
+    threads: doc(int | None, "onnxruntime intra-op threads per detector") = None
+    score: doc(float | None, "detector score threshold") = None
+    http: doc(str, "monitor web address HOST:PORT ('' to turn it off)") = "127.0.0.1:8080"
+    summary_json: doc(str, "write the end-of-run summary here (finite runs)") = ""
+    events_log: doc(str, "monitor's JSON Lines events log ('' for none)") = ""
+    prefix: doc(str, "key-expression prefix") = "vm"
+    services: doc(list[str], "which services to start") = ["camera", "detector", "tracker", "monitor"]
+    camera_args: doc(str, "extra flags for the camera, e.g. '--resize 640x360'") = ""
+    detector_args: doc(str, "extra flags for each detector") = ""
+    tracker_args: doc(str, "extra flags for the tracker") = ""
+    monitor_args: doc(str, "extra flags for the monitor") = ""
+    quiet: doc(bool, "no status line") = False
+    log_level: doc(Literal["debug", "info", "warning", "error"], "log level of the children") = "info"
+
+
+MODULES = {"camera": "services.camera.service", "detector": "services.detector.service",
+           "tracker": "services.tracker.service", "monitor": "services.monitor.service"}
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def available(service: str) -> bool:
+    return importlib.util.find_spec(MODULES[service]) is not None
+
+
+def plan(s: UpSettings) -> tuple[list[Child], int, dict[str, int]]:
+    """The children of this run and their command lines."""
+    wanted = [name for name in MODULES if name in s.services and available(name)]
+    unknown = set(s.services) - set(MODULES)
+    if unknown:
+        raise UsageError(f"unknown service {sorted(unknown)[0]!r} (choose from {', '.join(MODULES)})")
+    source = str(assets.resolve("demo_video", s.assets or None)) if s.source == "demo" else s.source
+    instances = []
+    for name in wanted:
+        instances += [f"detector-{i}" for i in range(s.replicas)] if name == "detector" else [
+            s.camera_id if name == "camera" else name]
+    ports = {inst: free_port() for inst in instances + ["up"]}
+    children = []
+    for inst in instances:
+        service = inst.split("-")[0] if inst.startswith("detector-") else (
+            "camera" if inst == s.camera_id else inst)
+        argv = [sys.executable, "-m", "services", service, "--instance", inst, "--prefix", s.prefix,
+                "--no-multicast-scouting", "-l", f"tcp/127.0.0.1:{ports[inst]}",
+                "--log-level", s.log_level]
+        for other, port in ports.items():
+            if other != inst:
+                argv += ["-e", f"tcp/127.0.0.1:{port}"]
+        argv += _service_flags(service, s, source)
+        children.append(Child(name=inst, argv=argv, restart=not (service == "camera" and not s.loop)))
+    return children, ports["up"], ports
+
+
+def _service_flags(service: str, s: UpSettings, source: str) -> list[str]:
+    flags: list[str] = []
+    if service == "camera":
+        flags += ["--camera-id", s.camera_id, "--source", source, "--flow", s.mode,
+                  "--loop" if s.loop else "--no-loop"]
+        flags += ["--fps", str(s.fps)] if s.fps is not None else []
+        flags += shlex.split(s.camera_args)
+    elif service == "detector":
+        flags += ["--flow", s.mode]
+        flags += ["--model", s.model] if s.model else []
+        flags += ["--assets", s.assets] if s.assets else []
+        flags += ["--threads", str(s.threads)] if s.threads else []
+        flags += ["--score", str(s.score)] if s.score is not None else []
+        flags += shlex.split(s.detector_args)
+    elif service == "tracker":
+        flags += shlex.split(s.tracker_args)
+    elif service == "monitor":
+        flags += ["--http", s.http]
+        flags += ["--summary-json", s.summary_json] if s.summary_json else []
+        flags += ["--events-log", s.events_log] if s.events_log else []
+        flags += ["--exit-at-end"] if not s.loop else []
+        flags += shlex.split(s.monitor_args)
+    return flags
+
+
+def status_line(stats: dict) -> str:
+    parts = []
+    for cam, c in sorted(stats.get("cameras", {}).items()):
+        st = c.get("stages", {})
+        fps = "/".join(f"{st.get(k, {}).get('fps', 0):.1f}" for k in ("frame", "detections", "tracks"))
+        lat = c.get("latency_ms", {}).get("tracks", {}) or c.get("latency_ms", {}).get("detections", {})
+        unique = ", ".join(f"{k}={v}" for k, v in sorted(c.get("unique", {}).items())) or "-"
+        parts.append(f"{cam}: fps cam/det/trk {fps} | e2e p50 {lat.get('p50', 0):.0f} ms"
+                     f" p95 {lat.get('p95', 0):.0f} ms | tracks {c.get('active_tracks', 0)}"
+                     f" | unique {unique}")
+    return "  ".join(parts) or "waiting for the monitor..."
+
+
+def add_arguments(parser) -> None:
+    add_flags(parser, UpSettings)
+
+
+def main(args) -> int:
+    s = load(UpSettings, "up", args)
+    try:
+        keys = Keys(s.prefix)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    children, up_port, ports = plan(s)
+    sup = Supervisor(children)
+    stop = threading.Event()
+
+    def on_signal(signum, _frame):
+        stop.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{up_port}"]))
+    conf.insert_json5("connect/endpoints", json.dumps(
+        [f"tcp/127.0.0.1:{p}" for n, p in ports.items() if n != "up"]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    code = 0
+    with zenoh.open(conf) as session:
+        def on_status(sample):
+            try:
+                st = m.decode(sample.payload.to_bytes(), m.Status, str(sample.encoding))
+            except m.DecodeError:
+                return
+            sup.heartbeat(st.instance)
+
+        status_sub = session.declare_subscriber(keys.status("*", "*"), on_status)
+        sup.start_all()
+        last_line = 0.0
+        camera_done_at = None
+        try:
+            while not stop.wait(0.1):
+                for child in sup.poll():
+                    if child.name == s.camera_id:
+                        camera_done_at = time.monotonic()
+                monitor = sup.children.get("monitor")
+                if camera_done_at is not None:
+                    # A finite run ends with the monitor's summary, or soon after the camera.
+                    if monitor is None and time.monotonic() - camera_done_at > 3:
+                        break
+                    if monitor is not None and monitor.proc is None and monitor.exit_code is not None:
+                        code = monitor.exit_code
+                        break
+                    if time.monotonic() - camera_done_at > 120:
+                        print("visionmesh up: the monitor gave no summary within 120 s", file=sys.stderr)
+                        code = 1
+                        break
+                if not s.quiet and time.monotonic() - last_line >= 1.0:
+                    last_line = time.monotonic()
+                    print(status_line(_query_monitor(session, keys)), flush=True)
+        finally:
+            status_sub.undeclare()
+            order = [s.camera_id] + [c for c in sup.children if c.startswith("detector-")]
+            sup.stop_all(timeout_s=4.0, order=order)
+    return code
+
+
+def _query_monitor(session, keys: Keys) -> dict:
+    try:
+        for reply in session.get(keys.monitor_stats(), timeout=0.5):
+            if reply.ok:
+                return json.loads(reply.ok.payload.to_string())
+    except Exception:
+        pass
+    return {}

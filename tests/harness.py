@@ -1,0 +1,136 @@
+"""Real processes on free loopback ports, stopped by PID: the multi-process test harness."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import zenoh
+
+from shared import messages as m
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def client_config(endpoint: str, mode: str = "peer") -> zenoh.Config:
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(mode))
+    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    return conf
+
+
+class Proc:
+    """One service process, its log in a file, stopped by its own PID."""
+
+    def __init__(self, name: str, argv: list[str], log_dir: Path, env: dict | None = None):
+        self.name = name
+        self.argv = argv
+        self.log_path = log_dir / f"{name}.log"
+        self._log = open(self.log_path, "ab")
+        full_env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
+        self.popen = subprocess.Popen(argv, stdout=self._log, stderr=subprocess.STDOUT,
+                                      env=full_env, cwd=REPO, start_new_session=True)
+
+    @property
+    def pid(self) -> int:
+        return self.popen.pid
+
+    def alive(self) -> bool:
+        return self.popen.poll() is None
+
+    def log(self) -> str:
+        self._log.flush()
+        return self.log_path.read_text(errors="replace")
+
+    def kill9(self) -> None:
+        if self.alive():
+            os.kill(self.pid, signal.SIGKILL)
+            self.popen.wait(5)
+
+    def stop(self, timeout: float = 5.0) -> int | None:
+        if self.alive():
+            self.popen.send_signal(signal.SIGTERM)
+            try:
+                self.popen.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.popen.kill()
+                self.popen.wait(5)
+        self._log.close()
+        return self.popen.returncode
+
+    def wait(self, timeout: float) -> int:
+        return self.popen.wait(timeout)
+
+
+def visionmesh(*args: str) -> list[str]:
+    return [sys.executable, "-m", "services", *args]
+
+
+class Mesh:
+    """A private router on a free port, the services of one test, and a session to watch them."""
+
+    def __init__(self, tmp: Path, prefix: str = "vm"):
+        self.tmp = tmp
+        self.prefix = prefix
+        self.port = free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.procs: list[Proc] = []
+        self.router = self.start("router", "router", "-l", self.endpoint, connect=False)
+        self.session = None
+        deadline = time.monotonic() + 20
+        while self.session is None:
+            try:
+                self.session = zenoh.open(client_config(self.endpoint, "client"))
+            except Exception:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.2)
+        self.wait_ready("router", "*")
+
+    def start(self, name: str, *args: str, connect: bool = True, env: dict | None = None) -> Proc:
+        argv = visionmesh(*args, "--prefix", self.prefix, "--no-multicast-scouting")
+        if connect:
+            argv += ["-e", self.endpoint]
+        proc = Proc(name, argv, self.tmp, env)
+        self.procs.append(proc)
+        return proc
+
+    def live_tokens(self, service: str = "*", instance: str = "*") -> list[str]:
+        key = f"{self.prefix}/svc/{service}/{instance}"
+        return [str(r.ok.key_expr) for r in self.session.liveliness().get(key, timeout=1.0) if r.ok]
+
+    def wait_ready(self, service: str, instance: str, timeout: float = 30.0, proc: Proc | None = None):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.live_tokens(service, instance):
+                return
+            if proc is not None and not proc.alive():
+                raise AssertionError(f"{proc.name} exited with {proc.popen.returncode}:\n{proc.log()[-3000:]}")
+            time.sleep(0.1)
+        logs = "\n".join(f"--- {p.name}\n{p.log()[-2000:]}" for p in self.procs)
+        raise AssertionError(f"{service}/{instance} not ready in {timeout} s\n{logs}")
+
+    def stats(self, service: str, instance: str) -> m.Status:
+        key = f"{self.prefix}/svc/{service}/{instance}/stats"
+        for reply in self.session.get(key, timeout=2.0):
+            if reply.ok:
+                return m.decode(reply.ok.payload.to_bytes(), m.Status, str(reply.ok.encoding))
+        raise AssertionError(f"no stats from {service}/{instance}")
+
+    def close(self) -> None:
+        for proc in reversed(self.procs):
+            proc.stop()
+        if self.session is not None:
+            self.session.close()

@@ -1,0 +1,130 @@
+"""The camera through real processes, read by plain zenoh + msgspec subscribers."""
+import statistics
+import threading
+import time
+
+import cv2
+import msgspec
+import numpy as np
+import pytest
+import zenoh
+
+FRAME_ENCODING = "application/msgpack;visionmesh.Frame/1"
+CREDIT_ENCODING = "application/msgpack;visionmesh.Credit/1"
+
+
+def test_synthetic_camera_publishes_30_fps(mesh):
+    cam = mesh.start("camera", "camera", "--source", "synthetic", "--fps", "30")
+    mesh.wait_ready("camera", "cam0", proc=cam)
+    sub = mesh.session.declare_subscriber("vm/cam0/frame", zenoh.handlers.FifoChannel(256))
+    frames = []
+    deadline = time.monotonic() + 3.0
+    while time.monotonic() < deadline:
+        sample = sub.try_recv()
+        if sample is None:
+            time.sleep(0.005)
+            continue
+        assert str(sample.encoding) == FRAME_ENCODING
+        frames.append(msgspec.msgpack.decode(sample.payload.to_bytes()))
+    sub.undeclare()
+    seqs = [f["seq"] for f in frames]
+    assert len(frames) >= 80, len(frames)
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), "seq must rise by one"
+    f = frames[-1]
+    image = np.frombuffer(f["data"], np.uint8).reshape(f["height"], f["width"], 3)
+    assert image.shape == (480, 640, 3) and f["encoding"] == "bgr8"
+    # The rate from the capture stamps: immune to how fast this test happens to read.
+    span_s = (frames[-1]["stamp_ns"] - frames[0]["stamp_ns"]) / 1e9
+    rate = (len(frames) - 1) / span_s
+    print(f"synthetic camera: {rate:.2f} frames/s over {len(frames)} frames")
+    assert 29.0 <= rate <= 31.0
+    periods = np.diff([fr["stamp_ns"] for fr in frames]) / 1e6
+    assert abs(statistics.median(periods) - 33.3) < 3
+
+
+def write_video(path, n, size=(160, 120)):
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 25, size)
+    for i in range(n):
+        img = np.zeros((size[1], size[0], 3), np.uint8)
+        cv2.putText(img, str(i), (10, 80), cv2.FONT_HERSHEY_SIMPLEX, 2, (255, 255, 255), 3)
+        writer.write(img)
+    writer.release()
+
+
+class PlainCreditConsumer:
+    """A lossless consumer written against docs/protocol.md only: zenoh + msgspec, no visionmesh."""
+
+    def __init__(self, session, camera="cam0", name="plain-1", window=2, work_s=0.0):
+        self.session, self.camera, self.name, self.window, self.work_s = session, camera, name, window, work_s
+        self.received = 0
+        self.stream = ""
+        self.done: list[int] = []
+        self.seqs: list[int] = []
+        self.credit_pub = session.declare_publisher(f"vm/{camera}/credit",
+                                                    encoding=zenoh.Encoding(CREDIT_ENCODING))
+        self.sub = session.declare_subscriber(f"vm/{camera}/frame", zenoh.handlers.FifoChannel(64))
+        self.stop = threading.Event()
+        self.worker = threading.Thread(target=self.loop, daemon=True)
+        self.worker.start()
+
+    def credit(self, holding=0):
+        self.credit_pub.put(msgspec.msgpack.encode({
+            "camera_id": self.camera, "consumer": self.name, "free": self.window - holding,
+            "stream": self.stream, "received": self.received, "done": self.done[-16:]}))
+
+    def loop(self):
+        last = 0.0
+        while not self.stop.is_set():
+            if time.monotonic() - last > 0.25:
+                self.credit()
+                last = time.monotonic()
+            sample = self.sub.try_recv()
+            if sample is None:
+                time.sleep(0.002)
+                continue
+            frame = msgspec.msgpack.decode(sample.payload.to_bytes())
+            if frame["assignee"] != self.name:
+                continue
+            if frame["stream"] != self.stream:
+                self.stream, self.received = frame["stream"], 0
+            self.received += 1
+            time.sleep(self.work_s)
+            self.seqs.append(frame["seq"])
+            self.done.append(frame["seq"])
+            self.credit()
+            last = time.monotonic()
+
+    def close(self):
+        self.stop.set()
+        self.worker.join(2)
+        self.sub.undeclare()
+        self.credit_pub.undeclare()
+
+
+def test_lossless_file_delivers_every_seq_exactly_once(mesh, tmp_path):
+    video = tmp_path / "hundred.mp4"
+    write_video(video, 100)
+    consumer = PlainCreditConsumer(mesh.session)
+    time.sleep(0.5)
+    cam = mesh.start("camera", "camera", "--source", str(video), "--flow", "lossless", "--no-loop")
+    assert cam.wait(60) == 0, cam.log()
+    time.sleep(0.3)
+    consumer.close()
+    assert consumer.seqs == list(range(100))
+    assert "end of stream after 100 frames" in cam.log()
+
+
+def test_lossless_waits_for_credits_and_splits_work(mesh, tmp_path):
+    video = tmp_path / "sixty.mp4"
+    write_video(video, 60)
+    cam = mesh.start("camera", "camera", "--source", str(video), "--flow", "lossless", "--no-loop")
+    mesh.wait_ready("camera", "cam0", proc=cam)
+    time.sleep(1.0)  # nobody gives credit: nothing may be sent, nothing lost
+    a = PlainCreditConsumer(mesh.session, name="a", work_s=0.01)
+    b = PlainCreditConsumer(mesh.session, name="b", work_s=0.01)
+    assert cam.wait(60) == 0, cam.log()
+    time.sleep(0.3)
+    a.close()
+    b.close()
+    assert sorted(a.seqs + b.seqs) == list(range(60))
+    assert len(a.seqs) >= 10 and len(b.seqs) >= 10, (len(a.seqs), len(b.seqs))

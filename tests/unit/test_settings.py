@@ -1,0 +1,63 @@
+import pytest
+
+from services.camera.service import CameraSettings, validate
+from shared.settings import UsageError, add_flags, load, new_parser
+
+
+def parse(*argv):
+    parser = new_parser("t", "t")
+    add_flags(parser, CameraSettings)
+    return parser.parse_args(list(argv))
+
+
+def test_defaults():
+    s = load(CameraSettings, "camera", parse(), env={})
+    assert s.camera_id == "cam0" and s.flow == "live" and s.loop and s.prefix == "vm"
+
+
+def test_layers_toml_then_env_then_flags(tmp_path):
+    toml = tmp_path / "s.toml"
+    toml.write_text('prefix = "site"\n[camera]\ncamera_id = "front"\nfps = 5\njpeg_quality = 70\n')
+    env = {"VISIONMESH_SETTINGS": str(toml), "VISIONMESH_FPS": "12", "VISIONMESH_CONNECT": "tcp/a:1,tcp/b:2"}
+    s = load(CameraSettings, "camera", parse("--jpeg-quality", "80", "--no-loop"), env=env)
+    assert s.prefix == "site" and s.camera_id == "front"  # toml
+    assert s.fps == 12.0 and s.connect == ["tcp/a:1", "tcp/b:2"]  # env over toml
+    assert s.jpeg_quality == 80 and s.loop is False  # flags over all
+
+
+def test_repeated_list_flags():
+    s = load(CameraSettings, "camera", parse("-e", "tcp/a:1", "-e", "tcp/b:2"), env={})
+    assert s.connect == ["tcp/a:1", "tcp/b:2"]
+
+
+@pytest.mark.parametrize("argv, env, message", [
+    (["--jpeg-quality", "500"], {}, "jpeg_quality: Expected `int` <= 100"),
+    (["--fps", "fast"], {}, "fps: Expected `float | null`"),
+    ([], {"VISIONMESH_MAX_FRAMES": "-3"}, "max_frames: Expected `int` >= 0"),
+])
+def test_invalid_values_name_the_field(argv, env, message):
+    with pytest.raises(UsageError) as err:
+        load(CameraSettings, "camera", parse(*argv), env=env)
+    assert message in str(err.value) and "\n" not in str(err.value)
+
+
+def test_unknown_setting_and_bad_toml(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[camera]\nframerate = 3\n")
+    with pytest.raises(UsageError, match="unknown setting framerate"):
+        load(CameraSettings, "camera", parse("--settings", str(bad)), env={})
+    broken = tmp_path / "broken.toml"
+    broken.write_text("camera_id = \n")
+    with pytest.raises(UsageError, match="malformed TOML"):
+        load(CameraSettings, "camera", parse("--settings", str(broken)), env={})
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--fps", "-1"], "fps: -1 must be > 0"),
+    (["--fps", "0"], "needs --flow lossless"),
+    (["--camera-id", "a/b"], "invalid camera id"),
+    (["--resize", "big"], "resize"),
+])
+def test_semantic_checks(argv, message):
+    with pytest.raises(UsageError, match=message):
+        validate(load(CameraSettings, "camera", parse(*argv), env={}))
