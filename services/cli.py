@@ -50,7 +50,8 @@ def main(argv: list[str] | None = None) -> int:
             raise UsageError(f"unknown command {name!r} (choose from {', '.join(COMMANDS)})")
         module = importlib.import_module(COMMANDS[name][0])
         parser = new_parser(prog, COMMANDS[name][1])
-        add = getattr(module, f"add_{name.replace('-', '_')}_arguments", module.add_arguments)
+        add = (getattr(module, f"add_{name.replace('-', '_')}_arguments", None)
+               or module.add_arguments)
         add(parser)
         args = parser.parse_args(rest)
         setup_logging(getattr(args, "log_level", None) or "info")
@@ -62,6 +63,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:  # `visionmesh echo ... | head`
+        sys.stderr.close()
+        return 0
 
 
 if __name__ == "__main__":

@@ -39,7 +39,8 @@ class UpSettings(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     summary_json: doc(str, "write the end-of-run summary here (finite runs)") = ""
     events_log: doc(str, "monitor's JSON Lines events log ('' for none)") = ""
     prefix: doc(str, "key-expression prefix") = "vm"
-    services: doc(list[str], "which services to start") = ["camera", "detector", "tracker", "monitor"]
+    services: doc(list[str], "which services to start") = msgspec.field(
+        default_factory=lambda: ["camera", "detector", "tracker", "monitor"])
     camera_args: doc(str, "extra flags for the camera, e.g. '--resize 640x360'") = ""
     detector_args: doc(str, "extra flags for each detector") = ""
     tracker_args: doc(str, "extra flags for the tracker") = ""
@@ -85,7 +86,9 @@ def plan(s: UpSettings) -> tuple[list[Child], int, dict[str, int]]:
             if other != inst:
                 argv += ["-e", f"tcp/127.0.0.1:{port}"]
         argv += _service_flags(service, s, source)
-        children.append(Child(name=inst, argv=argv, restart=not (service == "camera" and not s.loop)))
+        # In a finite run the camera's and the monitor's clean exits end it; crashes still restart.
+        finite = service in ("camera", "monitor") and not s.loop
+        children.append(Child(name=inst, argv=argv, restart=not finite))
     return children, ports["up"], ports
 
 
@@ -162,7 +165,16 @@ def main(args) -> int:
             sup.heartbeat(st.instance)
 
         status_sub = session.declare_subscriber(keys.status("*", "*"), on_status)
-        sup.start_all()
+        # Consumers first, camera last: the monitor counts every frame from the first one.
+        consumers = [name for name in sup.children if name != s.camera_id]
+        sup.start(consumers)
+        failed = _wait_ready(session, keys, sup, consumers, stop, timeout_s=60)
+        if failed:
+            # A bad flag or model: the child said why in one line; stop here, as it would.
+            sup.stop_all(timeout_s=4.0)
+            status_sub.undeclare()
+            return 2
+        sup.start([name for name in sup.children if name == s.camera_id])
         last_line = 0.0
         camera_done_at = None
         try:
@@ -190,6 +202,25 @@ def main(args) -> int:
             order = [s.camera_id] + [c for c in sup.children if c.startswith("detector-")]
             sup.stop_all(timeout_s=4.0, order=order)
     return code
+
+
+def _wait_ready(session, keys: Keys, sup: Supervisor, instances: list[str], stop: threading.Event,
+                timeout_s: float) -> list[str]:
+    """Wait for the liveliness tokens of ``instances``; returns those that exited with code 2."""
+    deadline = time.monotonic() + timeout_s
+    pending = set(instances)
+    while pending and not stop.is_set() and time.monotonic() < deadline:
+        failed = [n for n in instances if (p := sup.children[n].proc) is not None and p.poll() == 2]
+        if failed:
+            return failed
+        for reply in session.liveliness().get(keys.liveliness("*", "*"), timeout=0.5):
+            if reply.ok:
+                pending.discard(keys.parse_service(reply.ok.key_expr)[1])
+        if pending:
+            time.sleep(0.1)
+    if pending:
+        print(f"visionmesh up: not ready after {timeout_s:.0f} s: {', '.join(sorted(pending))}", file=sys.stderr)
+    return []
 
 
 def _query_monitor(session, keys: Keys) -> dict:

@@ -42,9 +42,9 @@ class Supervisor:
         self.stuck_after_s = stuck_after_s
         self.stopping = False
 
-    def start_all(self) -> None:
-        for child in self.children.values():
-            self._start(child)
+    def start(self, names: list[str]) -> None:
+        for name in names:
+            self._start(self.children[name])
 
     def _start(self, child: Child) -> None:
         env = {**os.environ, **child.env}

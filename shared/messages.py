@@ -23,9 +23,16 @@ Encoding = Literal["bgr8", "rgb8", "mono8", "jpeg"]
 CHANNELS = {"bgr8": 3, "rgb8": 3, "mono8": 1}
 
 NonNegInt = Annotated[int, Meta(ge=0)]
+
+
+def D(tp, text: str):
+    """A field type with its description, which the JSON Schema and docs/protocol.md show."""
+    return Annotated[tp, Meta(description=text)]
+
+
 Dimension = Annotated[int, Meta(ge=1, le=16384)]
-Box = Annotated[list[float], Meta(min_length=4, max_length=4)]
-"""x1, y1, x2, y2 in source-image pixels."""
+Box = Annotated[list[float], Meta(min_length=4, max_length=4,
+                                  description="x1, y1, x2, y2 in source-image pixels.")]
 
 
 class Message(Struct, kw_only=True, omit_defaults=False):
@@ -47,19 +54,39 @@ class Frame(Message, kw_only=True):
 
     camera_id: str
     seq: NonNegInt
-    stamp_ns: NonNegInt
-    """Wall-clock capture time (ns since the Unix epoch)."""
+    stamp_ns: D(NonNegInt, 'Wall-clock capture time (ns since the Unix epoch).')
     width: Dimension
     height: Dimension
     encoding: Encoding
-    data: memoryview
-    """Pixels row-major, no padding (bgr8/rgb8/mono8), or a JPEG file."""
-    stream: str = ""
-    """Random id of this camera run; lossless credits refer to it."""
+    data: D(memoryview, 'Pixels row-major, no padding (bgr8/rgb8/mono8), or a JPEG file.')
+    stream: D(str, 'Random id of this camera run; lossless credits refer to it.') = ""
+    assignee: D(str, 'Lossless mode: the consumer this frame is for. Empty: for everyone (live).') = ""
+    publish_ns: D(NonNegInt, 'When the camera published it, after reading and encoding.') = 0
+
+
+class FrameHeader(Struct, array_like=True):
+    """Sent as the Zenoh attachment of every Frame, so that consumers that only count frames
+    (the monitor) or filter them (lossless replicas) never copy or decode the pixels.
+    On the wire: a MessagePack array ``[seq, stamp_ns, assignee]``."""
+
+    seq: int
+    stamp_ns: int
     assignee: str = ""
-    """Lossless mode: the consumer this frame is for. Empty: for everyone (live)."""
-    publish_ns: NonNegInt = 0
-    """When the camera published it, after reading and encoding."""
+
+
+_HEADER_DECODER = None
+
+
+def decode_header(attachment) -> FrameHeader | None:
+    global _HEADER_DECODER
+    if attachment is None:
+        return None
+    if _HEADER_DECODER is None:
+        _HEADER_DECODER = msgspec.msgpack.Decoder(FrameHeader)
+    try:
+        return _HEADER_DECODER.decode(attachment.to_bytes())
+    except (msgspec.DecodeError, msgspec.ValidationError):
+        return None
 
 
 class Detection(Struct, kw_only=True):
@@ -69,19 +96,24 @@ class Detection(Struct, kw_only=True):
     box: Box
 
 
+FrameRef = D(NonNegInt, "The frame's seq.")
+FrameStamp = D(NonNegInt, "The frame's capture time (ns since the Unix epoch).")
+
+
 class Detections(Message, kw_only=True):
+    """The objects a detector found in one frame, boxes in the frame's pixels."""
+
     camera_id: str
-    seq: NonNegInt
-    stamp_ns: NonNegInt
-    width: Dimension
-    height: Dimension
-    model: str
-    instance: str
-    """The detector instance that produced it."""
-    preprocess_ms: float
-    inference_ms: float
-    postprocess_ms: float
-    publish_ns: NonNegInt
+    seq: FrameRef
+    stamp_ns: FrameStamp
+    width: D(Dimension, "The frame's width in pixels.")
+    height: D(Dimension, "The frame's height in pixels.")
+    model: D(str, "Model name (its file stem).")
+    instance: D(str, 'The detector instance that produced it.')
+    preprocess_ms: D(float, "Letterbox and tensor preparation time.")
+    inference_ms: D(float, "onnxruntime run time.")
+    postprocess_ms: D(float, "Decoding and NMS time.")
+    publish_ns: D(NonNegInt, "When the detector published it.")
     detections: list[Detection]
 
 
@@ -89,24 +121,25 @@ TrackState = Literal["tracked", "lost"]
 
 
 class Track(Struct, kw_only=True):
-    track_id: NonNegInt
+    track_id: D(NonNegInt, "Unique per camera and tracker run; never reused.")
     class_id: NonNegInt
     label: str
     score: float
     box: Box
-    velocity: Annotated[list[float], Meta(min_length=2, max_length=2)]
-    """Box-centre velocity in px/s."""
-    age_s: float
-    hits: NonNegInt
-    state: TrackState
+    velocity: Annotated[list[float], Meta(min_length=2, max_length=2,
+                                          description="Box-centre velocity in px/s.")]
+    age_s: D(float, "Seconds since the object was first seen.")
+    hits: D(NonNegInt, "Frames in which a detection matched this track.")
+    state: D(TrackState, "'lost': not matched in this frame; the box is predicted.")
 
 
 class Tracks(Message, kw_only=True):
+    """The confirmed tracks after one frame's detections were applied."""
+
     camera_id: str
-    seq: NonNegInt
-    stamp_ns: NonNegInt
-    detections_publish_ns: NonNegInt
-    """``Detections.publish_ns`` of the input, for per-stage latency."""
+    seq: FrameRef
+    stamp_ns: FrameStamp
+    detections_publish_ns: D(NonNegInt, '``Detections.publish_ns`` of the input, for per-stage latency.')
     tracking_ms: float
     publish_ns: NonNegInt
     tracks: list[Track]
@@ -119,10 +152,8 @@ class TrackEvent(Message, kw_only=True):
     """An object's lifecycle: one ``new``, rate-limited ``update``s, one ``end``."""
 
     camera_id: str
-    event_id: NonNegInt
-    """Rises by one per event of a tracker run; a gap means a lost event."""
-    tracker: str
-    """Tracker instance; with ``event_id`` it identifies an event exactly."""
+    event_id: D(NonNegInt, 'Rises by one per event of a tracker run; a gap means a lost event.')
+    tracker: D(str, 'Tracker instance and run (``<instance>#<run>``); with ``event_id`` it names an event.')
     kind: EventKind
     track_id: NonNegInt
     class_id: NonNegInt
@@ -143,16 +174,12 @@ class Credit(Message, kw_only=True):
     """Lossless flow control, consumer → camera. See docs/protocol.md, "Credits"."""
 
     camera_id: str
-    consumer: str
-    """Stable id of the consumer instance; frames for it carry it as ``assignee``."""
-    free: Annotated[int, Meta(ge=0, le=1024)]
-    """Frames the consumer can take now, beyond those it holds or is processing."""
-    stream: str = ""
-    """The camera run that ``received`` counts ("" before the first frame)."""
-    received: NonNegInt = 0
-    """Frames of ``stream`` assigned to this consumer that it has received so far."""
-    done: list[int] = []
-    """Recently finished seqs (idempotent acknowledgements)."""
+    consumer: D(str, 'Stable id of the consumer instance; frames for it carry it as ``assignee``.')
+    free: Annotated[int, Meta(ge=0, le=1024, description=(
+        "Frames the consumer can take now, beyond those it holds or is processing."))]
+    stream: D(str, 'The camera run that ``received`` counts ("" before the first frame).') = ""
+    received: D(NonNegInt, 'Frames of ``stream`` assigned to this consumer that it has received so far.') = 0
+    done: D(list[int], 'Recently finished seqs (idempotent acknowledgements).') = []
 
 
 ServiceKind = Literal["camera", "detector", "tracker", "monitor", "router", "tool"]
@@ -171,8 +198,7 @@ class Status(Message, kw_only=True):
     stamp_ns: NonNegInt
     counters: dict[str, int] = {}
     gauges: dict[str, float] = {}
-    info: dict[str, str] = {}
-    """Free-form details: camera ids, model name, last error, end-of-stream seq."""
+    info: D(dict[str, str], 'Free-form details: camera ids, model name, last error, end-of-stream seq.') = {}
 
 
 MESSAGE_TYPES: tuple[type[Message], ...] = (Frame, Detections, Tracks, TrackEvent, Credit, Status)

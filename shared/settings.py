@@ -102,7 +102,8 @@ def add_flags(parser: argparse.ArgumentParser, cls, skip: tuple[str, ...] = ()) 
         names = [_flag(field.name)]
         if field.name in SHORT_FLAGS:
             names.insert(0, SHORT_FLAGS[field.name])
-        default = field.default if field.default is not msgspec.NODEFAULT else None
+        default = field.default if field.default is not msgspec.NODEFAULT else (
+            field.default_factory() if field.default_factory is not msgspec.NODEFAULT else None)
         help_text = f"{desc} (default: {default!r}; env {ENV_PREFIX}{field.name.upper()})"
         help_text = help_text.replace("%", "%%")
         kwargs: dict[str, Any] = {"dest": field.name, "default": None, "help": help_text}
@@ -186,7 +187,8 @@ def reference(cls) -> list[tuple[str, str, str, str]]:
     rows = []
     for field in msgspec.structs.fields(cls):
         _, desc = _unwrap(_hints(cls)[field.name])
-        default = field.default if field.default is not msgspec.NODEFAULT else ""
+        default = field.default if field.default is not msgspec.NODEFAULT else (
+            field.default_factory() if field.default_factory is not msgspec.NODEFAULT else "")
         rows.append((_flag(field.name), ENV_PREFIX + field.name.upper(), repr(default), desc))
     return rows
 

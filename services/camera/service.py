@@ -176,8 +176,8 @@ class Camera:
 
     def _publish(self, frame: m.Frame) -> None:
         frame.publish_ns = time.time_ns()
-        attachment = frame.assignee.encode() if frame.assignee else None
-        self.pub.put(m.encode(frame), attachment=attachment)
+        header = m.encode(m.FrameHeader(frame.seq, frame.stamp_ns, frame.assignee))
+        self.pub.put(m.encode(frame), attachment=header)
         self.svc.counters["frames_published"] += 1
 
     # -- the two flows ---------------------------------------------------------------------------

@@ -13,13 +13,13 @@ import time
 from collections import deque
 from typing import Literal
 
-import cv2
 import numpy as np
 import zenoh
 
 from services.detector.model import ModelError, load_model
 from shared import assets, messages as m
 from shared.credits import DEFAULT_WINDOW, CreditGiver
+from shared.frames import frame_image
 from shared.handlers import LatestPerKey
 from shared.service import Service
 from shared.settings import CommonSettings, UsageError, add_flags, doc, load
@@ -44,22 +44,6 @@ class DetectorSettings(CommonSettings, kw_only=True, forbid_unknown_fields=True)
     credit_interval_s: doc(float, "lossless: credit refresh period", gt=0) = 0.25
 
 
-def frame_image(frame: m.Frame) -> np.ndarray:
-    """BGR pixels of a frame, without copying raw bgr8 data."""
-    if frame.encoding == "jpeg":
-        img = cv2.imdecode(np.frombuffer(frame.data, np.uint8), cv2.IMREAD_COLOR)
-        if img is None:
-            raise m.DecodeError("Frame: undecodable JPEG")
-        return img
-    channels = m.CHANNELS[frame.encoding]
-    img = np.frombuffer(frame.data, np.uint8).reshape(frame.height, frame.width, channels)
-    if frame.encoding == "rgb8":
-        return cv2.cvtColor(img, cv2.COLOR_RGB2BGR)
-    if frame.encoding == "mono8":
-        return cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
-    return img
-
-
 class DetectorService:
     def __init__(self, session: zenoh.Session, s: DetectorSettings, detector):
         self.s = s
@@ -68,7 +52,6 @@ class DetectorService:
         self.svc = Service(session, "detector", s)
         self.class_filter = detector.class_ids_for(s.classes) if s.classes else None
         self.lossless = s.flow == "lossless"
-        self.me = self.svc.instance.encode()
         self.publishers: dict[str, zenoh.Publisher] = {}
         self.credit_pubs: dict[str, zenoh.Publisher] = {}
         self.givers: dict[str, CreditGiver] = {}
@@ -86,6 +69,26 @@ class DetectorService:
             self.latest = LatestPerKey()
             self._frame_sub = session.declare_subscriber(frames_key, self.latest)
             self._camera_sub = None
+        # Live flow splits frames by seq among the live replicas, found through liveliness:
+        # no coordinator, and a join or leave rebalances at the next frame.
+        self.replicas = {self.svc.instance}
+        self._replica_sub = session.liveliness().declare_subscriber(
+            self.svc.keys.liveliness("detector", "*"), self._on_replica, history=True)
+
+    def _on_replica(self, sample: zenoh.Sample) -> None:
+        try:
+            _, instance = self.svc.keys.parse_service(sample.key_expr)
+        except ValueError:
+            return
+        if sample.kind == zenoh.SampleKind.PUT:
+            self.replicas.add(instance)
+        elif instance != self.svc.instance:
+            self.replicas.discard(instance)
+        self.svc.gauges["replicas"] = len(self.replicas)
+
+    def _mine(self, seq: int) -> bool:
+        ordered = sorted(self.replicas)
+        return seq % len(ordered) == ordered.index(self.svc.instance)
 
     def _serves(self, camera_id: str) -> bool:
         return not self.s.cameras or camera_id in self.s.cameras
@@ -93,8 +96,8 @@ class DetectorService:
     # -- callbacks -----------------------------------------------------------------------------
     def _on_assigned_frame(self, sample: zenoh.Sample) -> None:
         # The assignee rides in the attachment, so frames for other replicas cost nothing.
-        attachment = sample.attachment
-        if attachment is not None and attachment.to_bytes() == self.me:
+        header = m.decode_header(sample.attachment)
+        if header is not None and header.assignee == self.svc.instance:
             self.inbox.put(sample)
 
     def _on_camera(self, sample: zenoh.Sample) -> None:
@@ -142,6 +145,9 @@ class DetectorService:
                 continue
             frame = self.svc.decode(sample, m.Frame)
             if frame is None or not self._serves(frame.camera_id):
+                continue
+            if not self.lossless and not self._mine(frame.seq):
+                self.svc.counters["frames_for_other_replicas"] += 1
                 continue
             if self.lossless:
                 with self.givers_lock:
@@ -203,6 +209,7 @@ class DetectorService:
 
     def close(self) -> None:
         self._frame_sub.undeclare()
+        self._replica_sub.undeclare()
         if self._camera_sub is not None:
             self._camera_sub.undeclare()
         self.svc.close()

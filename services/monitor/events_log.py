@@ -1,0 +1,60 @@
+"""The events log on disk: JSON Lines, rotated, each event written exactly once.
+
+Each tracker run numbers its events 0, 1, 2... (``TrackEvent.tracker`` names the run), and
+events reach the log in that order: the monitor backfills from the tracker's history before it
+handles live events. So the highest id written per run is all the state needed: on start it is
+read back from the log, the history is asked for what came after it, and a monitor restart
+neither loses nor repeats an event.
+"""
+from __future__ import annotations
+
+import base64
+import json
+import logging
+import logging.handlers
+from pathlib import Path
+
+from shared import messages as m
+
+
+class EventsLog:
+    def __init__(self, path: str | Path, max_bytes: int = 10 * 1024 * 1024, backups: int = 5):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.last_id: dict[str, int] = {}
+        for f in sorted(self.path.parent.glob(self.path.name + "*")):
+            self._read_back(f)
+        # The stdlib's rotating handler does the rotation; we only give it lines.
+        self._handler = logging.handlers.RotatingFileHandler(self.path, maxBytes=max_bytes,
+                                                             backupCount=backups, encoding="utf-8")
+        self._handler.setFormatter(logging.Formatter("%(message)s"))
+
+    def _read_back(self, path: Path) -> None:
+        try:
+            lines = path.read_text(encoding="utf-8", errors="replace").splitlines()
+        except OSError:
+            return
+        for line in lines:
+            try:
+                ev = json.loads(line)
+                self._remember(ev["tracker"], int(ev["event_id"]))
+            except (ValueError, KeyError, TypeError):
+                continue  # a line torn by a crash mid-write
+
+    def _remember(self, tracker: str, event_id: int) -> None:
+        self.last_id[tracker] = max(self.last_id.get(tracker, -1), event_id)
+
+    def write(self, event: m.TrackEvent) -> bool:
+        """Append ``event`` unless it is already in the log; True if written."""
+        if event.event_id <= self.last_id.get(event.tracker, -1):
+            return False
+        record = m.to_builtins(event, summarize_data=False)
+        record["thumbnail_jpeg"] = base64.b64encode(event.thumbnail_jpeg).decode() if event.thumbnail_jpeg else ""
+        self._handler.emit(logging.makeLogRecord({"msg": json.dumps(record, separators=(",", ":")),
+                                                  "levelno": logging.INFO, "levelname": "INFO"}))
+        self._handler.flush()
+        self._remember(event.tracker, event.event_id)
+        return True
+
+    def close(self) -> None:
+        self._handler.close()

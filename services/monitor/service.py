@@ -1,0 +1,336 @@
+"""``visionmesh monitor``: watch every camera and service; dashboard, web view, metrics, log.
+
+Callbacks only enqueue (frames: a header from the attachment and a copy kept for the view);
+one worker turns samples into statistics, another draws the sampled view.
+"""
+from __future__ import annotations
+
+import json
+import queue
+import sys
+import threading
+import time
+from collections import deque
+
+import cv2
+import zenoh
+
+from services.monitor.annotate import annotate
+from services.monitor.events_log import EventsLog
+from services.monitor.metrics import Metrics
+from services.monitor.stats import CameraStats, Services
+from services.monitor.web import WebServer
+from shared import messages as m
+from shared.frames import frame_image
+from shared.service import Service
+from shared.settings import CommonSettings, UsageError, add_flags, doc, load
+from shared.zsession import open_session
+
+
+class MonitorSettings(CommonSettings, kw_only=True, forbid_unknown_fields=True):
+    http: doc(str, "web view, /metrics, /api/stats and /healthz at HOST:PORT ('' for none)") = "127.0.0.1:8080"
+    window_s: doc(float, "sliding window for rates and latency percentiles", gt=0) = 10.0
+    view_fps: doc(float, "rate of the annotated web view", gt=0, le=30) = 5.0
+    events_log: doc(str, "JSON Lines events log, rotated ('' for none)") = ""
+    events_log_max_mb: doc(float, "rotate the events log at this size", gt=0) = 10.0
+    recent_events: doc(int, "events kept for the web view", ge=1) = 100
+    summary_json: doc(str, "write the end-of-run summary here") = ""
+    exit_at_end: doc(bool, "exit once every finite camera's run is summarised") = False
+    end_timeout_s: doc(float, "after end of stream, wait this long at most for the last tracks", gt=0) = 30.0
+    dashboard: doc(bool | None, "terminal dashboard (default: on a TTY; else periodic log lines)") = None
+
+
+def parse_http(address: str) -> tuple[str, int]:
+    host, sep, port = address.rpartition(":")
+    if not sep or not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise UsageError(f"invalid setting http: {address!r}, expected HOST:PORT")
+    return host.strip("[]") or "0.0.0.0", int(port)
+
+
+class Monitor:
+    def __init__(self, session: zenoh.Session, s: MonitorSettings):
+        self.s = s
+        self.session = session
+        self.svc = Service(session, "monitor", s)
+        self.keys = self.svc.keys
+        self.lock = threading.Lock()
+        self.cameras: dict[str, CameraStats] = {}
+        self.services = Services()
+        self.metrics = Metrics()
+        self.events: deque[m.TrackEvent] = deque(maxlen=s.recent_events)
+        self.frames: dict[str, deque] = {}
+        self.jpeg: dict[str, bytes] = {}
+        self.inbox: queue.SimpleQueue = queue.SimpleQueue()
+        self.log = EventsLog(s.events_log, int(s.events_log_max_mb * 1024 * 1024)) if s.events_log else None
+        self.end_seen_ns: dict[str, int] = {}
+        self.summary_written = False
+        self.web = WebServer(self, *parse_http(s.http)) if s.http else None
+        self._subs = []
+
+    # -- callbacks: enqueue only -------------------------------------------------------------------
+    def _enqueue(self, kind: str):
+        def callback(sample: zenoh.Sample) -> None:
+            self.inbox.put((kind, sample, time.time_ns()))
+        return callback
+
+    def _on_frame(self, sample: zenoh.Sample) -> None:
+        now = time.time_ns()
+        header = m.decode_header(sample.attachment)
+        if header is None:
+            self.inbox.put(("frame_full", sample, now))  # a publisher that sends no header
+            return
+        self.inbox.put(("frame", (str(sample.key_expr), header), now))
+        # A few recent samples for the view: enough to cover the tracks' lag, few enough not to
+        # pin more than a handful of shared-memory buffers.
+        camera = str(sample.key_expr).rsplit("/", 2)[-2]
+        ring = self.frames.get(camera)
+        if ring is None:
+            ring = self.frames[camera] = deque(maxlen=4)
+        ring.append((header.seq, sample))
+
+    def start(self) -> None:
+        k, sess = self.keys, self.session
+        if self.web is not None:
+            try:
+                self.web.start()
+            except OSError as exc:
+                raise UsageError(f"cannot serve http on {self.s.http}: {exc.strerror or exc}") from None
+        self._subs += [
+            sess.declare_subscriber(k.frame("*"), self._on_frame),
+            sess.declare_subscriber(k.detections("*"), self._enqueue("detections")),
+            sess.declare_subscriber(k.tracks("*"), self._enqueue("tracks")),
+            sess.declare_subscriber(k.events("*"), self._enqueue("event")),
+            sess.declare_subscriber(k.status("*", "*"), self._enqueue("status")),
+            sess.liveliness().declare_subscriber(k.liveliness("*", "*"), self._enqueue("token"), history=True),
+            sess.declare_queryable(k.monitor_stats(), self._on_stats_query),
+        ]
+        if self.log is not None:
+            self._backfill()
+        threading.Thread(target=self._stats_worker, name="stats", daemon=True).start()
+        threading.Thread(target=self._view_worker, name="view", daemon=True).start()
+        self.svc.ready()
+
+    def _on_stats_query(self, query: zenoh.Query) -> None:
+        query.reply(query.key_expr, json.dumps(self.snapshot()), encoding=zenoh.Encoding("application/json"))
+
+    def _backfill(self) -> None:
+        """Events the log lacks, from every tracker's history, before any live event is handled."""
+        for reply in self.session.get(self.keys.event_history("*"), timeout=3.0):
+            if not reply.ok:
+                continue
+            event = self.svc.decode(reply.ok, m.TrackEvent)
+            if event is not None and self.log.write(event):
+                self.svc.counters["events_backfilled"] += 1
+
+    # -- statistics -------------------------------------------------------------------------------
+    def camera(self, camera_id: str) -> CameraStats:
+        cam = self.cameras.get(camera_id)
+        if cam is None:
+            cam = self.cameras[camera_id] = CameraStats(camera_id, self.s.window_s)
+        return cam
+
+    def _stats_worker(self) -> None:
+        while not self.svc.stop_event.is_set():
+            try:
+                kind, item, now = self.inbox.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            with self.lock:
+                try:
+                    self._handle(kind, item, now)
+                except Exception as exc:  # one bad message must not stop the measurements
+                    self.svc.counters["handler_errors"] += 1
+                    self.svc.warn.warning("handler", f"cannot handle {kind}: {exc!r}")
+
+    def _handle(self, kind: str, item, now: int) -> None:
+        if kind == "frame":
+            key, header = item
+            cam = self.camera(key.rsplit("/", 2)[-2])
+            gaps = cam.stages["frame"].seqs.gaps
+            cam.on_frame(header.seq, header.stamp_ns, now)
+            self.metrics.stage(cam.camera_id, "frame", (now - header.stamp_ns) / 1e9,
+                               cam.stages["frame"].seqs.gaps - gaps)
+        elif kind == "frame_full":
+            frame = self.svc.decode(item, m.Frame)
+            if frame is not None:
+                self.camera(frame.camera_id).on_frame(frame.seq, frame.stamp_ns, now)
+        elif kind in ("detections", "tracks"):
+            msg = self.svc.decode(item, m.Detections if kind == "detections" else m.Tracks)
+            if msg is None:
+                return
+            cam = self.camera(msg.camera_id)
+            gaps = cam.stages[kind].seqs.gaps
+            if kind == "detections":
+                cam.on_detections(msg, now)
+                self.metrics.inference.labels(msg.camera_id).observe(msg.inference_ms / 1e3)
+            else:
+                cam.on_tracks(msg, now)
+                self.metrics.active_tracks.labels(msg.camera_id).set(cam.active_tracks)
+            self.metrics.stage(msg.camera_id, kind, (now - msg.stamp_ns) / 1e9, cam.stages[kind].seqs.gaps - gaps)
+        elif kind == "event":
+            event = self.svc.decode(item, m.TrackEvent)
+            if event is None:
+                return
+            cam = self.camera(event.camera_id)
+            cam.on_event(event)
+            self.events.append(event)
+            self.metrics.events.labels(event.camera_id, event.kind).inc()
+            for label, ids in cam.unique.items():
+                self.metrics.unique.labels(event.camera_id, label).set(len(ids))
+            if self.log is not None:
+                self.log.write(event)
+        elif kind == "status":
+            status = self.svc.decode(item, m.Status)
+            if status is None:
+                return
+            self.services.on_status(status)
+            self.metrics.decode_errors.labels(status.service, status.instance).set(
+                status.counters.get("decode_errors", 0))
+            if status.service == "camera" and status.state == "end_of_stream":
+                camera_id = status.info.get("camera_id", status.instance)
+                cam = self.camera(camera_id)
+                if cam.end_of_stream_seq is None:
+                    cam.end_of_stream_seq = int(status.info.get("last_seq", "-1"))
+                    self.end_seen_ns[camera_id] = now
+        elif kind == "token":
+            try:
+                service, instance = self.keys.parse_service(item.key_expr)
+            except ValueError:
+                return
+            alive = item.kind == zenoh.SampleKind.PUT
+            self.services.on_token(service, instance, alive, now)
+            st = self.services.by_key[(service, instance)]
+            self.metrics.up.labels(service, instance).set(1 if alive else 0)
+            self.metrics.restarts.labels(service, instance).set(st.restarts)
+
+    def snapshot(self) -> dict:
+        now = time.time_ns()
+        with self.lock:
+            return {"stamp_ns": now,
+                    "cameras": {cid: cam.snapshot(now) for cid, cam in sorted(self.cameras.items())},
+                    "services": self.services.snapshot()}
+
+    def recent_events(self) -> list[m.TrackEvent]:
+        with self.lock:
+            return list(self.events)
+
+    def latest_jpeg(self, camera_id: str) -> bytes | None:
+        return self.jpeg.get(camera_id)
+
+    # -- the annotated view -----------------------------------------------------------------------
+    def _view_worker(self) -> None:
+        period = 1.0 / self.s.view_fps
+        while not self.svc.stop_event.wait(period):
+            for camera_id, ring in list(self.frames.items()):
+                try:
+                    self._draw(camera_id, ring)
+                except Exception as exc:
+                    self.svc.warn.warning("view", f"cannot draw {camera_id}: {exc!r}")
+
+    def _draw(self, camera_id: str, ring: deque) -> None:
+        with self.lock:
+            cam = self.cameras.get(camera_id)
+            tracks = cam.last_tracks if cam else None
+            trails = {k: list(v) for k, v in cam.trails.items()} if cam else {}
+            snap = cam.snapshot(time.time_ns()) if cam else {}
+        entries = list(ring)
+        if not entries:
+            return
+        # The frame the latest tracks belong to, if it is still in the ring; else the newest.
+        seq, sample = entries[-1]
+        if tracks is not None:
+            for s_, smp in entries:
+                if s_ == tracks.seq:
+                    seq, sample = s_, smp
+        frame = self.svc.decode(sample, m.Frame)
+        if frame is None:
+            return
+        image = frame_image(frame)
+        lat = snap.get("latency_ms", {}).get("tracks", {})
+        overlay = (f"{camera_id} #{seq}  {snap.get('stages', {}).get('frame', {}).get('fps', 0):.1f} fps"
+                   f"  e2e p50 {lat.get('p50', 0):.0f} ms  tracks {snap.get('active_tracks', 0)}")
+        shown = tracks.tracks if tracks is not None and tracks.seq == seq else (tracks.tracks if tracks else [])
+        out = annotate(image, shown, None, trails, overlay)
+        ok, buf = cv2.imencode(".jpg", out, [cv2.IMWRITE_JPEG_QUALITY, 80])
+        if ok:
+            self.jpeg[camera_id] = buf.tobytes()
+
+    # -- ends of runs ---------------------------------------------------------------------------------
+    def run(self) -> int:
+        dashboard = self.s.dashboard if self.s.dashboard is not None else sys.stdout.isatty()
+        last_print = 0.0
+        while not self.svc.stop_event.wait(0.2):
+            if time.monotonic() - last_print >= (1.0 if dashboard else 5.0):
+                last_print = time.monotonic()
+                self._print(dashboard)
+            if self._finite_runs_done():
+                self.write_summary()
+                if self.s.exit_at_end:
+                    return 0
+        return 0
+
+    def _finite_runs_done(self) -> bool:
+        if self.summary_written:
+            return False
+        with self.lock:
+            finite = [c for c in self.cameras.values() if c.end_of_stream_seq is not None]
+            if not finite or len(finite) < len(self.cameras):
+                return False
+            now = time.time_ns()
+            return all(c.finished() or now - self.end_seen_ns[c.camera_id] > self.s.end_timeout_s * 1e9
+                       for c in finite)
+
+    def write_summary(self) -> dict:
+        time.sleep(0.5)  # the tracker's last end events trail its last tracks
+        self.summary_written = True
+        snap = self.snapshot()
+        summary = {"cameras": {cid: {k: c[k] for k in ("frames_in", "frames_detected", "frames_tracked",
+                                                        "lost", "unique", "latency_ms", "inference_ms",
+                                                        "events")}
+                               for cid, c in snap["cameras"].items()}}
+        for cid, c in summary["cameras"].items():
+            print(f"summary {cid}: frames in {c['frames_in']}, detected {c['frames_detected']},"
+                  f" tracked {c['frames_tracked']}, lost {c['lost']}, unique {c['unique']},"
+                  f" e2e p50/p95/p99 ms {c['latency_ms'].get('tracks', {})}", flush=True)
+        if self.s.summary_json:
+            with open(self.s.summary_json, "w") as f:
+                json.dump(summary, f, indent=2)
+        return summary
+
+    def _print(self, dashboard: bool) -> None:
+        from services.tools.table import stats_table
+
+        text = stats_table(self.snapshot())
+        if dashboard:
+            sys.stdout.write("\x1b[H\x1b[2J" + text + "\n")
+            sys.stdout.flush()
+        else:
+            self.svc.log.info("stats\n%s", text)
+
+    def close(self) -> None:
+        self.svc.stop_event.set()
+        for sub in self._subs:
+            sub.undeclare()
+        if self.web is not None:
+            self.web.stop()
+        if self.log is not None:
+            self.log.close()
+        self.svc.close()
+
+
+def add_arguments(parser) -> None:
+    add_flags(parser, MonitorSettings)
+
+
+def main(args) -> int:
+    s = load(MonitorSettings, "monitor", args)
+    if s.http:
+        parse_http(s.http)
+    with open_session(s) as session:
+        monitor = Monitor(session, s)
+        monitor.svc.install_signal_handlers()
+        try:
+            monitor.start()
+            return monitor.run()
+        finally:
+            monitor.close()

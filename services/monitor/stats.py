@@ -1,0 +1,216 @@
+"""The monitor's measurements: pure, I/O-free, bounded memory.
+
+Rates and latency percentiles are over a sliding time window, with a hard cap on samples.
+Whole-run totals (frames seen per stage, seq gaps) are plain counters, so a finite run's
+summary is exact however long it ran.
+"""
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+STAGES = ("frame", "detections", "tracks")
+
+
+class SlidingWindow:
+    """(time, value) samples of the last ``window_s`` seconds, at most ``max_samples``."""
+
+    def __init__(self, window_s: float = 10.0, max_samples: int = 4096):
+        self.window_ns = int(window_s * 1e9)
+        self.samples: deque[tuple[int, float]] = deque(maxlen=max_samples)
+
+    def add(self, now_ns: int, value: float = 0.0) -> None:
+        self.samples.append((now_ns, value))
+
+    def _prune(self, now_ns: int) -> None:
+        while self.samples and now_ns - self.samples[0][0] > self.window_ns:
+            self.samples.popleft()
+
+    def rate(self, now_ns: int) -> float:
+        self._prune(now_ns)
+        if len(self.samples) < 2:
+            return 0.0
+        span = (self.samples[-1][0] - self.samples[0][0]) / 1e9
+        return (len(self.samples) - 1) / span if span > 0 else 0.0
+
+    def percentiles(self, now_ns: int, qs=(50, 95, 99)) -> dict[str, float]:
+        self._prune(now_ns)
+        if not self.samples:
+            return {}
+        values = np.fromiter((v for _, v in self.samples), float, len(self.samples))
+        return {f"p{q}": float(v) for q, v in zip(qs, np.percentile(values, qs))} | {
+            "mean": float(values.mean())}
+
+
+@dataclass
+class SeqCounter:
+    """Distinct seqs seen and the gaps between them (frames this stage never saw)."""
+
+    count: int = 0
+    duplicates: int = 0
+    first: int | None = None
+    last: int | None = None
+    gaps: int = 0
+    out_of_order: int = 0
+
+    def add(self, seq: int) -> bool:
+        """False for a repeat of the last seq or an older one (counted, not a new frame)."""
+        if self.last is not None and seq <= self.last:
+            if seq == self.last:
+                self.duplicates += 1
+            else:
+                self.out_of_order += 1
+            return False
+        if self.last is not None:
+            self.gaps += seq - self.last - 1
+        else:
+            self.first = seq
+        self.last = seq
+        self.count += 1
+        return True
+
+
+@dataclass
+class StageStats:
+    window_s: float = 10.0
+    seqs: SeqCounter = field(default_factory=SeqCounter)
+    arrivals: SlidingWindow = field(init=False)
+    latency_ms: SlidingWindow = field(init=False)
+
+    def __post_init__(self):
+        self.arrivals = SlidingWindow(self.window_s)
+        self.latency_ms = SlidingWindow(self.window_s)
+
+    def add(self, seq: int, stamp_ns: int, now_ns: int) -> bool:
+        if not self.seqs.add(seq):
+            return False
+        self.arrivals.add(now_ns)
+        self.latency_ms.add(now_ns, (now_ns - stamp_ns) / 1e6)
+        return True
+
+
+class CameraStats:
+    def __init__(self, camera_id: str, window_s: float = 10.0):
+        self.camera_id = camera_id
+        self.stages = {s: StageStats(window_s) for s in STAGES}
+        self.inference_ms = SlidingWindow(window_s)
+        self.active_tracks = 0
+        self.unique: dict[str, set[tuple[str, int]]] = {}
+        self.events = {"new": 0, "update": 0, "end": 0}
+        self.end_of_stream_seq: int | None = None
+        self.last_tracks = None
+        self.trails: dict[int, deque] = {}
+
+    def on_frame(self, seq: int, stamp_ns: int, now_ns: int) -> None:
+        self.stages["frame"].add(seq, stamp_ns, now_ns)
+
+    def on_detections(self, msg, now_ns: int) -> None:
+        if self.stages["detections"].add(msg.seq, msg.stamp_ns, now_ns):
+            self.inference_ms.add(now_ns, msg.inference_ms)
+
+    def on_tracks(self, msg, now_ns: int) -> None:
+        if not self.stages["tracks"].add(msg.seq, msg.stamp_ns, now_ns):
+            return
+        self.active_tracks = sum(1 for t in msg.tracks if t.state == "tracked")
+        self.last_tracks = msg
+        live = set()
+        for t in msg.tracks:
+            trail = self.trails.setdefault(t.track_id, deque(maxlen=30))
+            trail.append(((t.box[0] + t.box[2]) / 2, (t.box[1] + t.box[3]) / 2))
+            live.add(t.track_id)
+        for track_id in [k for k in self.trails if k not in live]:
+            del self.trails[track_id]
+
+    def on_event(self, event) -> None:
+        self.events[event.kind] = self.events.get(event.kind, 0) + 1
+        if event.kind == "new":
+            self.unique.setdefault(event.label, set()).add((event.tracker, event.track_id))
+
+    def finished(self) -> bool:
+        """A finite run is over once tracks for its last frame have arrived."""
+        last = self.stages["tracks"].seqs.last
+        return self.end_of_stream_seq is not None and (
+            self.end_of_stream_seq < 0 or (last is not None and last >= self.end_of_stream_seq))
+
+    def snapshot(self, now_ns: int) -> dict:
+        stages = {}
+        for name, st in self.stages.items():
+            stages[name] = {"fps": round(st.arrivals.rate(now_ns), 2), "frames": st.seqs.count,
+                            "seq_gaps": st.seqs.gaps, "duplicates": st.seqs.duplicates,
+                            "out_of_order": st.seqs.out_of_order, "last_seq": st.seqs.last}
+        frames = self.stages["frame"].seqs.count
+        detected = self.stages["detections"].seqs.count
+        tracked = self.stages["tracks"].seqs.count
+        expected = (self.end_of_stream_seq + 1) if self.end_of_stream_seq is not None else None
+        return {
+            "camera_id": self.camera_id,
+            "stages": stages,
+            "frames_in": frames,
+            "frames_detected": detected,
+            "frames_tracked": tracked,
+            "lost": {"frame": (expected - frames) if expected is not None else self.stages["frame"].seqs.gaps,
+                     "detections": max(0, frames - detected), "tracks": max(0, detected - tracked)},
+            "latency_ms": {"detections": _rounded(self.stages["detections"].latency_ms.percentiles(now_ns)),
+                           "tracks": _rounded(self.stages["tracks"].latency_ms.percentiles(now_ns))},
+            "inference_ms": _rounded(self.inference_ms.percentiles(now_ns)),
+            "active_tracks": self.active_tracks,
+            "unique": {label: len(ids) for label, ids in sorted(self.unique.items())},
+            "events": dict(self.events),
+            "end_of_stream_seq": self.end_of_stream_seq,
+        }
+
+    def reset_unique(self) -> None:
+        self.unique.clear()
+
+
+def _rounded(d: dict[str, float]) -> dict[str, float]:
+    return {k: round(v, 2) for k, v in d.items()}
+
+
+@dataclass
+class ServiceState:
+    service: str
+    instance: str
+    up: bool = False
+    restarts: int = 0
+    changed_ns: int = 0
+    appearances: int = 0
+    last_status: object = None
+
+    def snapshot(self) -> dict:
+        st = self.last_status
+        return {"service": self.service, "instance": self.instance, "up": self.up,
+                "restarts": self.restarts, "since_ns": self.changed_ns,
+                "state": st.state if st is not None else ("ready" if self.up else "down"),
+                "host": st.host if st is not None else "",
+                "counters": dict(st.counters) if st is not None else {},
+                "gauges": {k: round(v, 3) for k, v in st.gauges.items()} if st is not None else {}}
+
+
+class Services:
+    """Up/down state and restarts of every instance, from liveliness PUT/DELETE."""
+
+    def __init__(self):
+        self.by_key: dict[tuple[str, str], ServiceState] = {}
+
+    def _get(self, service: str, instance: str) -> ServiceState:
+        key = (service, instance)
+        if key not in self.by_key:
+            self.by_key[key] = ServiceState(service, instance)
+        return self.by_key[key]
+
+    def on_token(self, service: str, instance: str, alive: bool, now_ns: int) -> None:
+        st = self._get(service, instance)
+        if alive and not st.up:
+            st.appearances += 1
+            st.restarts = st.appearances - 1
+        if alive != st.up:
+            st.up, st.changed_ns = alive, now_ns
+
+    def on_status(self, status) -> None:
+        self._get(status.service, status.instance).last_status = status
+
+    def snapshot(self) -> list[dict]:
+        return [s.snapshot() for _, s in sorted(self.by_key.items())]

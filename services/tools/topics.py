@@ -1,0 +1,238 @@
+"""Topic tools in the spirit of ``ros2 topic``: list, echo, hz, stats, health."""
+from __future__ import annotations
+
+import json
+import queue
+import statistics
+import sys
+import time
+
+import msgspec
+import zenoh
+
+from services.tools.table import stats_table
+from shared import messages as m
+from shared.keys import Keys
+from shared.settings import CommonSettings, UsageError, add_flags, load
+from shared.zsession import open_session
+
+
+def _common(parser) -> None:
+    add_flags(parser, CommonSettings, skip=("instance",))
+
+
+def _settings(args) -> CommonSettings:
+    return load(CommonSettings, "tools", args)
+
+
+def _full_key(key: str, prefix: str) -> str:
+    """``cam0/detections`` is short for ``<prefix>/cam0/detections``."""
+    return key if key.startswith(prefix + "/") or key.startswith("**") else f"{prefix}/{key}"
+
+
+def _decode_any(sample: zenoh.Sample):
+    msg_type = m.type_for_encoding(str(sample.encoding))
+    if msg_type is None:
+        raise m.DecodeError(f"not a visionmesh message (encoding {sample.encoding})")
+    return m.decode(sample.payload.to_bytes(), msg_type, str(sample.encoding))
+
+
+# -- list ------------------------------------------------------------------------------------------
+def add_list_arguments(parser) -> None:
+    _common(parser)
+    parser.add_argument("--duration", type=float, default=1.5, help="seconds to watch for active keys")
+
+
+def list_main(args) -> int:
+    s = _settings(args)
+    keys = Keys(s.prefix)
+    with open_session(s) as session:
+        seen: dict[str, int] = {}
+
+        def on_sample(sample):
+            key = str(sample.key_expr)
+            seen[key] = seen.get(key, 0) + 1
+
+        sub = session.declare_subscriber(f"{s.prefix}/**", on_sample)
+        tokens = [str(r.ok.key_expr) for r in session.liveliness().get(keys.liveliness("*", "*"), timeout=2.0) if r.ok]
+        print(f"{'service':<10}{'instance':<24}{'host':<20}{'state':<15}")
+        for token in sorted(tokens):
+            service, instance = keys.parse_service(token)
+            host, state = "?", "live"
+            for reply in session.get(keys.stats(service, instance), timeout=1.0):
+                if reply.ok:
+                    try:
+                        st = m.decode(reply.ok.payload.to_bytes(), m.Status, str(reply.ok.encoding))
+                        host, state = st.host, st.state
+                    except m.DecodeError:
+                        pass
+            print(f"{service:<10}{instance:<24}{host:<20}{state:<15}")
+        time.sleep(args.duration)
+        sub.undeclare()
+        print(f"\n{'active key':<48}{'msg/s':>8}")
+        for key in sorted(k for k in seen if "/svc/" not in k):
+            print(f"{key:<48}{seen[key] / args.duration:>8.1f}")
+    return 0
+
+
+# -- echo ------------------------------------------------------------------------------------------
+def add_echo_arguments(parser) -> None:
+    _common(parser)
+    parser.add_argument("key", help="key expression, e.g. cam0/detections or 'vm/*/events'")
+    parser.add_argument("--once", action="store_true", help="print one message and exit")
+    parser.add_argument("--count", type=int, default=0, help="exit after this many messages")
+    parser.add_argument("--raw", action="store_true", help="print the MessagePack as is, untyped")
+    parser.add_argument("--format", choices=["json", "yaml"], default="json")
+    parser.add_argument("--full", action="store_true", help="do not summarise frame data")
+
+
+def echo_main(args) -> int:
+    s = _settings(args)
+    if args.format == "yaml":
+        try:
+            import yaml  # noqa: F401
+        except ImportError:
+            raise UsageError("--format yaml needs PyYAML (pip install pyyaml)") from None
+    limit = 1 if args.once else args.count
+    with open_session(s) as session:
+        sub = session.declare_subscriber(_full_key(args.key, s.prefix), zenoh.handlers.FifoChannel(256))
+        printed = 0
+        try:
+            while not limit or printed < limit:
+                sample = sub.recv()
+                try:
+                    record = _echo_record(sample, args)
+                except m.DecodeError as exc:
+                    print(f"# {sample.key_expr}: {exc}", file=sys.stderr)
+                    continue
+                _print_record(record, args.format)
+                printed += 1
+        finally:
+            sub.undeclare()
+    return 0
+
+
+def _echo_record(sample, args) -> dict:
+    if args.raw:
+        try:
+            raw = msgspec.msgpack.decode(sample.payload.to_bytes())
+        except msgspec.DecodeError as exc:
+            raise m.DecodeError(str(exc)) from None
+        return {"key": str(sample.key_expr), "encoding": str(sample.encoding),
+                "payload": msgspec.to_builtins(raw, enc_hook=repr) if args.full else _summarise(raw)}
+    return {"key": str(sample.key_expr), **m.to_builtins(_decode_any(sample), summarize_data=not args.full)}
+
+
+def _summarise(value):
+    if isinstance(value, (bytes, bytearray, memoryview)):
+        return f"<{len(value)} bytes>"
+    if isinstance(value, dict):
+        return {k: _summarise(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_summarise(v) for v in value]
+    return value
+
+
+def _print_record(record: dict, fmt: str) -> None:
+    if fmt == "yaml":
+        import yaml
+
+        print(yaml.safe_dump(record, sort_keys=False).rstrip() + "\n---", flush=True)
+    else:
+        print(json.dumps(record, default=str), flush=True)
+
+
+# -- hz ----------------------------------------------------------------------------------------------
+def add_hz_arguments(parser) -> None:
+    _common(parser)
+    parser.add_argument("key", help="key expression, e.g. cam0/frame")
+    parser.add_argument("--window", type=int, default=100, help="messages per statistics window")
+    parser.add_argument("--duration", type=float, default=0.0, help="exit after this many seconds")
+
+
+def _stamp_ns(sample) -> int | None:
+    header = m.decode_header(sample.attachment)
+    if header is not None:
+        return header.stamp_ns
+    try:
+        return getattr(_decode_any(sample), "stamp_ns", None)
+    except m.DecodeError:
+        return None
+
+
+def hz_main(args) -> int:
+    s = _settings(args)
+    inbox: queue.SimpleQueue = queue.SimpleQueue()
+    with open_session(s) as session:
+        sub = session.declare_subscriber(_full_key(args.key, s.prefix),
+                                         lambda smp: inbox.put((time.time_ns(), smp)))
+        arrivals, sizes, latencies = [], [], []
+        started = last_print = time.monotonic()
+        try:
+            while not args.duration or time.monotonic() - started < args.duration:
+                try:
+                    now_ns, sample = inbox.get(timeout=0.2)
+                    arrivals.append(now_ns)
+                    sizes.append(len(sample.payload))
+                    stamp = _stamp_ns(sample)
+                    if stamp:
+                        latencies.append((now_ns - stamp) / 1e6)
+                    del arrivals[:-args.window], sizes[:-args.window], latencies[:-args.window]
+                except queue.Empty:
+                    pass
+                if time.monotonic() - last_print >= 1.0:
+                    last_print = time.monotonic()
+                    print(hz_line(arrivals, sizes, latencies), flush=True)
+        finally:
+            sub.undeclare()
+    return 0
+
+
+def hz_line(arrivals: list[int], sizes: list[int], latencies: list[float]) -> str:
+    if len(arrivals) < 2:
+        return "no new messages"
+    periods = [(b - a) / 1e6 for a, b in zip(arrivals, arrivals[1:])]
+    span_s = (arrivals[-1] - arrivals[0]) / 1e9
+    rate = (len(arrivals) - 1) / span_s if span_s else 0.0
+    line = (f"rate {rate:.2f} Hz  min {min(periods):.1f} ms  max {max(periods):.1f} ms"
+            f"  jitter (std) {statistics.pstdev(periods):.2f} ms  bw {sum(sizes[1:]) / span_s / 1e6:.2f} MB/s"
+            f"  window {len(arrivals)}")
+    if latencies:
+        q = statistics.quantiles(latencies, n=100) if len(latencies) > 1 else [latencies[0]] * 99
+        line += f"  latency p50 {q[49]:.1f} ms p95 {q[94]:.1f} ms"
+    return line
+
+
+# -- stats and health --------------------------------------------------------------------------------
+def add_stats_arguments(parser) -> None:
+    _common(parser)
+    parser.add_argument("--json", action="store_true", help="print the JSON as the monitor sends it")
+
+
+def stats_main(args) -> int:
+    s = _settings(args)
+    with open_session(s) as session:
+        for reply in session.get(Keys(s.prefix).monitor_stats(), timeout=3.0):
+            if reply.ok:
+                stats = json.loads(reply.ok.payload.to_string())
+                print(json.dumps(stats, indent=2) if args.json else stats_table(stats))
+                return 0
+    print("visionmesh stats: no monitor answered", file=sys.stderr)
+    return 1
+
+
+def add_health_arguments(parser) -> None:
+    _common(parser)
+    parser.add_argument("service", choices=["camera", "detector", "tracker", "monitor", "router"])
+    parser.add_argument("instance", nargs="?", default="*")
+    parser.add_argument("--timeout", type=float, default=3.0)
+
+
+def health_main(args) -> int:
+    s = _settings(args)
+    keys = Keys(s.prefix)
+    with open_session(s) as session:
+        replies = session.liveliness().get(keys.liveliness(args.service, args.instance), timeout=args.timeout)
+        live = [str(r.ok.key_expr) for r in replies if r.ok]
+    print(f"{args.service} {'up: ' + ', '.join(live) if live else 'down'}")
+    return 0 if live else 1

@@ -1,0 +1,394 @@
+"""MOTChallenge I/O, evaluation (TrackEval) and the ``visionmesh track-mot`` command.
+
+Scoring follows TrackEval's MotChallenge2DBox preprocessing, re-done on in-memory
+arrays so no directory layout is needed: result boxes matched (IoU >= 0.5,
+Hungarian) to distractor ground truth (classes 2, 7, 8, 12) are dropped, then
+only pedestrian (class 1) gt with consider-flag 1 is scored. MOT15 files (class
+column -1, e.g. TUD) have no classes: every row with flag 1 is a pedestrian.
+The metrics themselves are TrackEval's HOTA, CLEAR and Identity classes.
+
+``--half-val`` is the ByteTrack/OC-SORT/BoT-SORT protocol: the tracker sees and
+is scored on frames N//2+2 .. N only.
+"""
+from __future__ import annotations
+
+import argparse
+import configparser
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from .byte_tracker import ByteTracker, TrackerConfig
+
+__all__ = ["FrameDetections", "SeqInfo", "GroundTruth", "Metrics", "SequenceRun",
+           "read_detections", "read_seqinfo", "find_seqinfo", "read_gt", "write_results",
+           "half_val_frames", "track_sequence", "evaluate", "combine", "add_arguments",
+           "run", "main"]
+
+DISTRACTORS = (2, 7, 8, 12)
+PROG = "visionmesh track-mot"
+
+
+class MotError(Exception):
+    """Bad input; the CLI prints it as one line and exits 2."""
+
+
+@dataclass(frozen=True)
+class FrameDetections:
+    boxes: np.ndarray      # (N, 4) x1 y1 x2 y2
+    scores: np.ndarray     # (N,)
+    class_ids: np.ndarray  # (N,) int, 0 for MOT files (one class)
+
+
+@dataclass(frozen=True)
+class SeqInfo:
+    name: str
+    frame_rate: float
+    seq_length: int
+    im_width: int = 0
+    im_height: int = 0
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    rows: np.ndarray  # (K, 8) frame, id, x, y, w, h, consider-flag, class
+    mot15: bool       # no class column: every row is a pedestrian
+
+
+@dataclass(frozen=True)
+class Metrics:
+    HOTA: float
+    DetA: float
+    AssA: float
+    MOTA: float
+    MOTP: float
+    IDF1: float
+    IDSW: int
+    FP: int
+    FN: int
+    TP: int
+    Frag: int
+    MT: int
+    ML: int
+    gt_dets: int
+    gt_ids: int
+    tracker_dets: int
+    tracker_ids: int
+
+
+@dataclass(frozen=True)
+class SequenceRun:
+    rows: np.ndarray  # (K, 6) frame, id, x, y, w, h
+    update_s: float   # time spent inside tracker.update only
+    updates: int
+
+    @property
+    def fps(self) -> float:
+        return self.updates / self.update_s if self.update_s > 0 else float("inf")
+
+
+def _load_table(path: Path, min_cols: int) -> np.ndarray:
+    try:
+        text = Path(path).read_text()
+    except OSError as e:
+        raise MotError(f"cannot read {path}: {e.strerror or e}") from None
+    lines = [ln for ln in text.splitlines() if ln.strip()]
+    if not lines:
+        return np.empty((0, min_cols))
+    try:
+        rows = np.loadtxt(lines, delimiter=",", ndmin=2)
+    except ValueError as e:
+        raise MotError(f"{path}: not a MOTChallenge text file ({e})") from None
+    if rows.shape[1] < min_cols:
+        raise MotError(f"{path}: expected at least {min_cols} comma-separated columns")
+    return rows
+
+
+def read_detections(path: str | Path) -> dict[int, FrameDetections]:
+    """det.txt (frame, id, x, y, w, h, score, ...) -> {frame: FrameDetections}."""
+    rows = _load_table(Path(path), 7)
+    rows = rows[np.argsort(rows[:, 0], kind="stable")]
+    frames, starts = np.unique(rows[:, 0].astype(np.int64), return_index=True)
+    out = {}
+    for f, chunk in zip(frames.tolist(), np.split(rows, starts[1:])):
+        xy, wh = chunk[:, 2:4], chunk[:, 4:6]
+        out[f] = FrameDetections(np.concatenate([xy, xy + wh], 1), chunk[:, 6].copy(),
+                                 np.zeros(len(chunk), np.int64))
+    return out
+
+
+def read_seqinfo(path: str | Path) -> SeqInfo:
+    cp = configparser.ConfigParser()
+    try:
+        if not cp.read(path):
+            raise MotError(f"cannot read {path}")
+        s = cp["Sequence"]
+        return SeqInfo(s.get("name", Path(path).parent.name), float(s["frameRate"]),
+                       int(s["seqLength"]), int(s.get("imWidth", 0)), int(s.get("imHeight", 0)))
+    except (KeyError, ValueError, configparser.Error) as e:
+        raise MotError(f"{path}: bad seqinfo.ini ({e})") from None
+
+
+def find_seqinfo(det_path: str | Path) -> Path | None:
+    """seqinfo.ini beside det.txt, or one level up (the MOTChallenge det/ layout)."""
+    d = Path(det_path).resolve().parent
+    for cand in (d / "seqinfo.ini", d.parent / "seqinfo.ini"):
+        if cand.is_file():
+            return cand
+    return None
+
+
+def _find_gt(det_path: Path) -> Path | None:
+    d = det_path.resolve().parent
+    for cand in (d / "gt.txt", d.parent / "gt" / "gt.txt"):
+        if cand.is_file():
+            return cand
+    return None
+
+
+def _seq_name(det_path: Path) -> str:
+    d = det_path.resolve().parent
+    return d.parent.name if d.name == "det" else d.name
+
+
+def read_gt(path: str | Path) -> GroundTruth:
+    """MOT16/17 gt (9 cols, class in col 8) or MOT15 gt (class column -1)."""
+    rows = _load_table(Path(path), 7)
+    mot15 = rows.shape[1] < 8 or not (rows[:, 7] > 0).any()
+    cls = np.ones(len(rows)) if mot15 else rows[:, 7]
+    return GroundTruth(np.column_stack([rows[:, :7], cls]), mot15)
+
+
+def write_results(path: str | Path, rows: np.ndarray) -> None:
+    """MOTChallenge results: frame,id,x,y,w,h,1,-1,-1,-1."""
+    rows = np.asarray(rows).reshape(-1, 6)
+    lines = [f"{int(r[0])},{int(r[1])},{r[2]:.2f},{r[3]:.2f},{r[4]:.2f},{r[5]:.2f},1,-1,-1,-1\n"
+             for r in rows.tolist()]
+    Path(path).write_text("".join(lines))
+
+
+def half_val_frames(n_frames: int) -> range:
+    return range(n_frames // 2 + 2, n_frames + 1)
+
+
+_NO_DETS = FrameDetections(np.empty((0, 4)), np.empty(0), np.empty(0, np.int64))
+
+
+def track_sequence(dets: dict[int, FrameDetections], fps: float, frames: Sequence[int],
+                   config: TrackerConfig = TrackerConfig()) -> SequenceRun:
+    """Run a fresh tracker over ``frames`` with stamp_ns = frame / fps."""
+    tracker, chunks, spent = ByteTracker(config), [], 0.0
+    clock = time.perf_counter
+    for f in frames:
+        d = dets.get(f, _NO_DETS)
+        t0 = clock()
+        out = tracker.update(d.boxes, d.scores, d.class_ids, round(f * 1e9 / fps))
+        spent += clock() - t0
+        if len(out):  # every reported row: tracked, and coasting over a detector miss
+            b = out.box
+            chunks.append(np.column_stack([np.full(len(b), f), out.track_id,
+                                           b[:, :2], b[:, 2:] - b[:, :2]]))
+    rows = np.concatenate(chunks) if chunks else np.empty((0, 6))
+    return SequenceRun(rows, spent, len(frames))
+
+
+def _by_frame(rows: np.ndarray, frames: Sequence[int]) -> list[np.ndarray]:
+    rows = rows[np.isin(rows[:, 0], np.asarray(frames))]
+    rows = rows[np.argsort(rows[:, 0], kind="stable")]
+    idx = np.searchsorted(rows[:, 0], np.asarray(frames, float))
+    ends = np.searchsorted(rows[:, 0], np.asarray(frames, float), side="right")
+    return [rows[a:b] for a, b in zip(idx, ends)]
+
+
+def _relabel(ids: list[np.ndarray]) -> tuple[list[np.ndarray], int]:
+    uniq = np.unique(np.concatenate(ids)) if ids else np.empty(0)
+    return [np.searchsorted(uniq, i).astype(int) for i in ids], len(uniq)
+
+
+def _trackeval():
+    try:
+        import trackeval
+        from trackeval.datasets._base_dataset import _BaseDataset
+    except ImportError as e:  # pragma: no cover - depends on the environment
+        raise MotError(f"scoring needs the 'trackeval' package ({e})") from None
+    quiet = {"PRINT_CONFIG": False}
+    return (trackeval.metrics.HOTA(quiet), trackeval.metrics.CLEAR(quiet),
+            trackeval.metrics.Identity(quiet)), _BaseDataset._calculate_box_ious
+
+
+@dataclass(frozen=True)
+class EvalResult:
+    metrics: Metrics
+    raw: dict  # TrackEval's per-metric result dicts, for combine()
+
+
+def evaluate(gt: GroundTruth, results: np.ndarray, frames: Sequence[int]) -> EvalResult:
+    """Score result rows (frame, id, x, y, w, h, ...) against gt on ``frames``."""
+    from scipy.optimize import linear_sum_assignment
+    metrics, box_iou = _trackeval()
+    frames = list(frames)
+    gt_t, tr_t = _by_frame(gt.rows, frames), _by_frame(np.asarray(results)[:, :6], frames)
+    gt_ids, tr_ids, sims = [], [], []
+    for g, r in zip(gt_t, tr_t):
+        sim = box_iou(g[:, 2:6], r[:, 2:6], box_format="xywh")
+        if not gt.mot15 and len(g) and len(r):
+            ms = np.where(sim >= 0.5 - np.finfo(float).eps, sim, 0.0)
+            mr, mc = linear_sum_assignment(-ms)
+            ok = ms[mr, mc] > np.finfo(float).eps
+            drop = mc[ok][np.isin(g[mr[ok], 7], DISTRACTORS)]
+            r, sim = np.delete(r, drop, 0), np.delete(sim, drop, 1)
+        keep = (g[:, 6] != 0) & (g[:, 7] == 1)
+        gt_ids.append(g[keep, 1].astype(int))
+        tr_ids.append(r[:, 1].astype(int))
+        sims.append(sim[keep])
+    gt_ids, n_gt = _relabel(gt_ids)
+    tr_ids, n_tr = _relabel(tr_ids)
+    data = dict(num_timesteps=len(frames), num_gt_ids=n_gt, num_tracker_ids=n_tr,
+                num_gt_dets=sum(map(len, gt_ids)), num_tracker_dets=sum(map(len, tr_ids)),
+                gt_ids=gt_ids, tracker_ids=tr_ids, similarity_scores=sims)
+    raw = {m.get_name(): m.eval_sequence(data) for m in metrics}
+    raw["_counts"] = {k: data[k] for k in ("num_gt_dets", "num_gt_ids",
+                                           "num_tracker_dets", "num_tracker_ids")}
+    return EvalResult(_metrics(raw), raw)
+
+
+def combine(results: Sequence[EvalResult]) -> EvalResult:
+    """TrackEval's sequence combination (sums counts, re-derives ratios)."""
+    metrics, _ = _trackeval()
+    per = {i: r.raw for i, r in enumerate(results)}
+    raw = {m.get_name(): m.combine_sequences({i: p[m.get_name()] for i, p in per.items()})
+           for m in metrics}
+    raw["_counts"] = {k: sum(p["_counts"][k] for p in per.values())
+                      for k in results[0].raw["_counts"]}
+    return EvalResult(_metrics(raw), raw)
+
+
+def _metrics(raw: dict) -> Metrics:
+    h, c, i, n = raw["HOTA"], raw["CLEAR"], raw["Identity"], raw["_counts"]
+    return Metrics(
+        HOTA=float(np.mean(h["HOTA"])), DetA=float(np.mean(h["DetA"])),
+        AssA=float(np.mean(h["AssA"])), MOTA=float(c["MOTA"]), MOTP=float(c["MOTP"]),
+        IDF1=float(i["IDF1"]), IDSW=int(c["IDSW"]), FP=int(c["CLR_FP"]), FN=int(c["CLR_FN"]),
+        TP=int(c["CLR_TP"]), Frag=int(c["Frag"]), MT=int(c["MT"]), ML=int(c["ML"]),
+        gt_dets=n["num_gt_dets"], gt_ids=n["num_gt_ids"],
+        tracker_dets=n["num_tracker_dets"], tracker_ids=n["num_tracker_ids"])
+
+
+def format_table(rows: Sequence[tuple[str, Metrics]]) -> str:
+    head = f"{'sequence':<14}{'HOTA':>7}{'MOTA':>7}{'IDF1':>7}{'IDSW':>6}{'FP':>7}{'FN':>7}{'IDs':>6}"
+    body = [f"{n:<14}{100*m.HOTA:7.2f}{100*m.MOTA:7.2f}{100*m.IDF1:7.2f}{m.IDSW:6d}"
+            f"{m.FP:7d}{m.FN:7d}{m.tracker_ids:6d}" for n, m in rows]
+    return "\n".join([head, *body])
+
+
+# -- CLI ---------------------------------------------------------------------------
+_FLAGS = {"track_high": float, "track_low": float, "new_track": float, "match_iou": float,
+          "low_match_iou": float, "tentative_match_iou": float, "min_hits": int,
+          "lost_buffer_s": float}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("det", nargs="+", type=Path, metavar="DET.txt",
+                        help="MOTChallenge detections (frame,id,x,y,w,h,score,...)")
+    parser.add_argument("--fps", type=float, help="frame rate (default: seqinfo.ini beside DET)")
+    parser.add_argument("--default-fps", type=float, default=30.0,
+                        help="frame rate when there is no seqinfo.ini (default 30)")
+    parser.add_argument("--out", type=Path, help="results FILE (one input) or DIR")
+    parser.add_argument("--gt", type=Path, help="ground truth to score against (one input)")
+    parser.add_argument("--score", action="store_true", help="score against gt.txt beside DET")
+    parser.add_argument("--half-val", action="store_true",
+                        help="track and score frames N//2+2..N only (MOT17 half-val)")
+    defaults = TrackerConfig()
+    for name, kind in _FLAGS.items():
+        parser.add_argument("--" + name.replace("_", "-"), type=kind,
+                            default=getattr(defaults, name), help=f"(default {getattr(defaults, name)})")
+    parser.add_argument("--no-fuse-score", action="store_true", help="plain IoU in stage 1")
+    parser.add_argument("--output-box", choices=("filtered", "detection"), default=defaults.output_box)
+
+
+def _fail(msg: str) -> int:
+    print(f"{PROG}: error: {msg}", file=sys.stderr)
+    raise SystemExit(2)
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        return _run(args)
+    except MotError as e:
+        return _fail(str(e))
+
+
+def _run(args: argparse.Namespace) -> int:
+    try:
+        config = TrackerConfig(**{k: getattr(args, k) for k in _FLAGS},
+                               fuse_score=not args.no_fuse_score, output_box=args.output_box)
+    except ValueError as e:
+        raise MotError(f"bad tracker settings: {e}") from None
+    dets_paths = list(args.det)
+    if args.gt and len(dets_paths) > 1:
+        raise MotError("--gt needs exactly one DET.txt (use --score for gt.txt beside each)")
+    out_dir = None
+    if args.out is not None:
+        if args.out.is_dir() or args.out.suffix == "" or len(dets_paths) > 1:
+            if args.out.exists() and not args.out.is_dir():
+                raise MotError(f"--out {args.out}: several inputs need a directory")
+            out_dir = args.out
+            out_dir.mkdir(parents=True, exist_ok=True)
+    if (args.fps is not None and args.fps <= 0) or args.default_fps <= 0:
+        raise MotError("frame rate must be positive")
+    scored, total_s, total_n = [], 0.0, 0
+    for path in dets_paths:
+        if not path.is_file():
+            raise MotError(f"{path}: no such file")
+        dets = read_detections(path)
+        info_path = find_seqinfo(path)
+        info = read_seqinfo(info_path) if info_path else None
+        fps = args.fps or (info.frame_rate if info else args.default_fps)
+        gt_path = args.gt or (_find_gt(path) if args.score else None)
+        if args.score and gt_path is None:
+            raise MotError(f"{path}: --score but no gt.txt beside it")
+        if gt_path is not None and not Path(gt_path).is_file():
+            raise MotError(f"{gt_path}: no such file")
+        gt = read_gt(gt_path) if gt_path else None
+        n = info.seq_length if info else int(max(
+            [max(dets, default=0)] + ([int(gt.rows[:, 0].max())] if gt and len(gt.rows) else [])))
+        frames = half_val_frames(n) if args.half_val else range(1, n + 1)
+        res = track_sequence(dets, fps, frames, config)
+        total_s, total_n = total_s + res.update_s, total_n + res.updates
+        name = _seq_name(path)
+        print(f"{name}: {res.updates} frames @ {fps:g} fps, {len(np.unique(res.rows[:, 1]))} "
+              f"tracks, core update rate {res.fps:,.0f} frames/s")
+        if args.out is not None:
+            write_results(out_dir / f"{name}.txt" if out_dir else args.out, res.rows)
+        if gt is not None:
+            scored.append((name, evaluate(gt, res.rows, frames)))
+    if len(dets_paths) > 1:
+        print(f"all: core update rate {total_n / max(total_s, 1e-12):,.0f} frames/s")
+    if scored:
+        rows = [(n, r.metrics) for n, r in scored]
+        if len(scored) > 1:
+            rows.append(("COMBINED", combine([r for _, r in scored]).metrics))
+        print(format_table(rows))
+    return 0
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one line, exit 2, like the rest of the CLI
+        _fail(message)
+
+
+def main(argv: Sequence[str] | argparse.Namespace | None = None) -> int:
+    """``python -m services.tracker.mot``; also accepts parsed args (services.cli calls main)."""
+    if isinstance(argv, argparse.Namespace):
+        return run(argv)
+    parser = _Parser(prog=PROG, description="Track MOTChallenge detections and score them.")
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,80 @@
+"""Put detections from several detector replicas back in seq order, in a bounded window.
+
+Pure and I/O-free. Each replica publishes in its own order, so once every replica heard from
+recently has gone past a missing seq, that seq will never come (live flow skipped it) and it is
+released at once; otherwise the window waits at most ``max_delay_s`` and ``max_count`` items.
+A message older than what was already released is late: counted and dropped, never applied.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+
+@dataclass
+class ReorderStats:
+    late: int = 0
+    duplicates: int = 0
+    gaps: int = 0
+    """Seqs given up on (never arrived within the window)."""
+
+
+@dataclass
+class Reorderer:
+    max_delay_s: float = 0.5
+    max_count: int = 32
+    wait_for_gaps: bool = False
+    """Lossless flow: a gap is a frame still in flight, so only the window may skip it."""
+    source_ttl_s: float = 2.0
+    next_seq: int | None = None
+    stats: ReorderStats = field(default_factory=ReorderStats)
+    _buffer: dict[int, tuple[float, object]] = field(default_factory=dict)
+    _sources: dict[str, tuple[int, float]] = field(default_factory=dict)
+
+    def push(self, seq: int, item, now: float, source: str = "") -> list:
+        """Buffer ``item``; returns the items now ready, in seq order."""
+        if self.next_seq is not None and seq < self.next_seq:
+            self.stats.late += 1
+            return self.pop_ready(now)
+        if seq in self._buffer:
+            self.stats.duplicates += 1
+            return self.pop_ready(now)
+        self._buffer[seq] = (now, item)
+        last = self._sources.get(source, (-1, 0.0))[0]
+        self._sources[source] = (max(last, seq), now)
+        if self.next_seq is None:
+            self.next_seq = seq
+        return self.pop_ready(now)
+
+    def _gap_is_dead(self, now: float) -> bool:
+        if self.wait_for_gaps:
+            return False
+        recent = [s for s, t in self._sources.values() if now - t <= self.source_ttl_s]
+        return bool(recent) and min(recent) > self.next_seq
+
+    def pop_ready(self, now: float) -> list:
+        ready = []
+        while self._buffer:
+            if self.next_seq in self._buffer:
+                ready.append(self._buffer.pop(self.next_seq)[1])
+                self.next_seq += 1
+                continue
+            oldest = min(t for t, _ in self._buffer.values())
+            if (self._gap_is_dead(now) or len(self._buffer) > self.max_count
+                    or now - oldest >= self.max_delay_s):
+                first = min(self._buffer)
+                self.stats.gaps += first - self.next_seq
+                self.next_seq = first
+                continue
+            break
+        return ready
+
+    def flush(self) -> list:
+        """Everything buffered, in order (end of stream)."""
+        ready = [self._buffer[s][1] for s in sorted(self._buffer)]
+        if self._buffer:
+            self.next_seq = max(self._buffer) + 1
+        self._buffer.clear()
+        return ready
+
+    def pending(self) -> int:
+        return len(self._buffer)

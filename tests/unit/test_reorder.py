@@ -1,0 +1,52 @@
+from services.tracker.reorder import Reorderer
+
+
+def test_in_order_passes_straight_through():
+    r = Reorderer()
+    assert [r.push(s, s, now=0.0, source="a") for s in range(3)] == [[0], [1], [2]]
+
+
+def test_out_of_order_from_two_replicas_is_reordered():
+    r = Reorderer(max_delay_s=1.0)
+    assert r.push(0, "0", 0.0, "a") == ["0"]
+    assert r.push(2, "2", 0.01, "b") == []
+    assert r.push(3, "3", 0.02, "b") == []
+    assert r.push(1, "1", 0.03, "a") == ["1", "2", "3"]
+    assert r.stats.gaps == 0
+
+
+def test_late_message_is_dropped_and_counted():
+    r = Reorderer(max_delay_s=0.1)
+    r.push(0, 0, 0.0, "a")
+    r.push(2, 2, 0.0, "b")
+    assert r.pop_ready(0.2) == [2]  # waited the window for 1, then gave up
+    assert r.stats.gaps == 1
+    assert r.push(1, 1, 0.3, "a") == []
+    assert r.stats.late == 1
+
+
+def test_single_replica_gap_is_released_at_once():
+    r = Reorderer(max_delay_s=10)
+    r.push(0, 0, 0.0, "a")
+    assert r.push(5, 5, 0.0, "a") == [5]  # 'a' is past 1..4: they will never come
+    assert r.stats.gaps == 4
+
+
+def test_lossless_waits_for_gaps_until_the_window():
+    r = Reorderer(max_delay_s=1.0, wait_for_gaps=True)
+    r.push(0, 0, 0.0, "a")
+    assert r.push(2, 2, 0.0, "a") == []
+    assert r.pop_ready(0.5) == []
+    assert r.push(1, 1, 0.6, "b") == [1, 2]
+
+
+def test_count_bound_and_duplicates():
+    r = Reorderer(max_delay_s=100, max_count=3, wait_for_gaps=True)
+    r.push(0, 0, 0, "a")
+    for s in range(2, 6):
+        out = r.push(s, s, 0, "a")
+    assert out == [2, 3, 4, 5] and r.stats.gaps == 1
+    r.push(7, 7, 0, "a")
+    r.push(7, 7, 0, "a")
+    assert r.stats.duplicates == 1
+    assert r.flush() == [7] and r.pending() == 0
