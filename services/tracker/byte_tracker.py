@@ -97,19 +97,16 @@ class Track:
     state: str
 
 
-_E0 = np.empty(0)
-
-
 @dataclass(frozen=True)
 class TrackerOutput:
     """Confirmed tracks after one update, as columns (row i is one track)."""
     stamp_ns: int
     track_id: np.ndarray = field(default_factory=lambda: np.empty(0, np.int64))
     class_id: np.ndarray = field(default_factory=lambda: np.empty(0, np.int64))
-    score: np.ndarray = field(default_factory=lambda: _E0)          # last matched det score
+    score: np.ndarray = field(default_factory=lambda: np.empty(0))          # last matched det score
     box: np.ndarray = field(default_factory=lambda: np.empty((0, 4)))  # x1 y1 x2 y2
     velocity: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))  # centre, px/s
-    age_s: np.ndarray = field(default_factory=lambda: _E0)          # since first detection
+    age_s: np.ndarray = field(default_factory=lambda: np.empty(0))          # since first detection
     hits: np.ndarray = field(default_factory=lambda: np.empty(0, np.int64))
     first_seen_ns: np.ndarray = field(default_factory=lambda: np.empty(0, np.int64))
     state: np.ndarray = field(default_factory=lambda: np.empty(0, "<U9"))  # tracked/lost
@@ -215,6 +212,7 @@ class ByteTracker:
         wh = np.concatenate([mean[:, 2:4], mean[:, 2:4]], axis=1)  # w h w h
         scale = dt / c.ref_dt_s  # noise variance accumulates linearly with time
         mean[:, :4] += dt * mean[:, 4:]
+        np.maximum(mean[:, 2:4], 1.0, out=mean[:, 2:4])  # a shrinking lost box stays a box
         pp, pv, vv = P[:, 0], P[:, 1], P[:, 2]
         pp += dt * (2.0 * pv + dt * vv) + (c.std_position * wh) ** 2 * scale
         pv += dt * vv

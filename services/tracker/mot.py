@@ -24,10 +24,10 @@ import numpy as np
 
 from .byte_tracker import ByteTracker, TrackerConfig
 
-__all__ = ["FrameDetections", "SeqInfo", "GroundTruth", "Metrics", "SequenceRun",
-           "read_detections", "read_seqinfo", "find_seqinfo", "read_gt", "write_results",
-           "half_val_frames", "track_sequence", "evaluate", "combine", "add_arguments",
-           "run", "main"]
+__all__ = ["FrameDetections", "SeqInfo", "GroundTruth", "Metrics", "SequenceRun", "EvalResult",
+           "MotError", "read_detections", "read_seqinfo", "find_seqinfo", "read_gt",
+           "write_results", "half_val_frames", "track_sequence", "evaluate", "combine",
+           "format_table", "add_arguments", "run", "main"]
 
 DISTRACTORS = (2, 7, 8, 12)
 PROG = "visionmesh track-mot"
@@ -297,7 +297,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fps", type=float, help="frame rate (default: seqinfo.ini beside DET)")
     parser.add_argument("--default-fps", type=float, default=30.0,
                         help="frame rate when there is no seqinfo.ini (default 30)")
-    parser.add_argument("--out", type=Path, help="results FILE (one input) or DIR")
+    parser.add_argument("--out", type=Path,
+                        help="results: DIR (one <sequence>.txt each) or, for one input, FILE.txt")
     parser.add_argument("--gt", type=Path, help="ground truth to score against (one input)")
     parser.add_argument("--score", action="store_true", help="score against gt.txt beside DET")
     parser.add_argument("--half-val", action="store_true",
@@ -320,6 +321,8 @@ def run(args: argparse.Namespace) -> int:
         return _run(args)
     except MotError as e:
         return _fail(str(e))
+    except OSError as e:  # e.g. --out in a read-only place
+        return _fail(f"{e.filename or ''}: {e.strerror or e}")
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -333,11 +336,11 @@ def _run(args: argparse.Namespace) -> int:
         raise MotError("--gt needs exactly one DET.txt (use --score for gt.txt beside each)")
     out_dir = None
     if args.out is not None:
-        if args.out.is_dir() or args.out.suffix == "" or len(dets_paths) > 1:
-            if args.out.exists() and not args.out.is_dir():
-                raise MotError(f"--out {args.out}: several inputs need a directory")
+        if args.out.is_dir() or args.out.suffix == "":
             out_dir = args.out
             out_dir.mkdir(parents=True, exist_ok=True)
+        elif len(dets_paths) > 1:
+            raise MotError(f"--out {args.out}: several inputs need a directory")
     if (args.fps is not None and args.fps <= 0) or args.default_fps <= 0:
         raise MotError("frame rate must be positive")
     scored, total_s, total_n = [], 0.0, 0
