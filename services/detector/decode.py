@@ -39,10 +39,6 @@ class Candidates:
         return Candidates(self.boxes[idx], self.scores[idx], self.class_ids[idx])
 
 
-def empty_candidates() -> Candidates:
-    return Candidates(np.zeros((0, 4), np.float32), np.zeros(0, np.float32), np.zeros(0, np.int64))
-
-
 def num_anchors(input_w: int, input_h: int, strides: Iterable[int] = STRIDES) -> int:
     return sum((input_w // s) * (input_h // s) for s in strides)
 

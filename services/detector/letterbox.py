@@ -97,7 +97,10 @@ class Letterbox:
         layout = (new_w, new_h, t.pad_x, t.pad_y)
         if layout != self._layout:
             # Only the image region is rewritten per frame, so repaint the border on change.
-            self.tensor.fill(self._pad)
+            y0, y1, x0, x1 = t.pad_y, t.pad_y + new_h, t.pad_x, t.pad_x + new_w
+            tensor = self.tensor[0]
+            tensor[:, :y0] = tensor[:, y1:] = self._pad
+            tensor[:, y0:y1, :x0] = tensor[:, y0:y1, x1:] = self._pad
             self._resized = np.empty((new_h, new_w, 3), np.uint8)
             self._layout = layout
         if (new_w, new_h) == (src_w, src_h):

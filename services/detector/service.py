@@ -189,7 +189,7 @@ class DetectorService:
             height=frame.height, model=self.detector.name, instance=self.svc.instance,
             preprocess_ms=t.preprocess_ms, inference_ms=t.inference_ms,
             postprocess_ms=t.postprocess_ms, publish_ns=time.time_ns(),
-            detections=[m.Detection(class_id=int(c), label=self.detector.labels[int(c)],
+            detections=[m.Detection(class_id=int(c), label=result.label(int(c)),
                                     score=float(sc), box=[float(v) for v in box])
                         for box, sc, c in zip(result.boxes, result.scores, result.class_ids)])
         pub = self.publishers.get(frame.camera_id)

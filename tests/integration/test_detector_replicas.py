@@ -1,0 +1,83 @@
+"""Detector replicas in lossless flow: the work is split, nothing is done twice, a death is absorbed."""
+import collections
+import queue
+import time
+
+import msgspec
+import zenoh
+
+VIDEO = "videos/one-by-one-person-detection.mp4"
+
+
+def collect_detections(session, key="vm/cam0/detections"):
+    inbox = queue.SimpleQueue()
+    sub = session.declare_subscriber(key, lambda s: inbox.put((time.monotonic(), s.payload.to_bytes())))
+    return sub, inbox
+
+
+def drain(inbox):
+    out = []
+    while True:
+        try:
+            t, payload = inbox.get_nowait()
+        except queue.Empty:
+            return out
+        msg = msgspec.msgpack.decode(payload)
+        out.append((t, msg["seq"], msg["instance"]))
+
+
+def start_replicas(mesh, shared_data, names):
+    procs = [mesh.start(n, "detector", "--instance", n, "--flow", "lossless", "--threads", "1",
+                        "--assets", str(shared_data)) for n in names]
+    for n, p in zip(names, procs):
+        mesh.wait_ready("detector", n, proc=p)
+    return procs
+
+
+def test_two_replicas_split_the_frames_exactly_once(mesh, shared_data):
+    start_replicas(mesh, shared_data, ["det-a", "det-b"])
+    sub, inbox = collect_detections(mesh.session)
+    cam = mesh.start("camera", "camera", "--source", str(shared_data / VIDEO), "--flow", "lossless",
+                     "--no-loop", "--max-frames", "200")
+    assert cam.wait(120) == 0, cam.log()
+    time.sleep(0.5)
+    sub.undeclare()
+    got = drain(inbox)
+    seqs = collections.Counter(seq for _, seq, _ in got)
+    share = collections.Counter(inst for _, _, inst in got)
+    print(f"200 frames, two replicas: share {dict(share)}")
+    assert sorted(seqs) == list(range(200)) and set(seqs.values()) == {1}
+    assert min(share.values()) >= 60, share
+
+
+def test_killing_a_replica_hands_its_frames_to_the_other(mesh, shared_data):
+    a, b = start_replicas(mesh, shared_data, ["det-a", "det-b"])
+    sub, inbox = collect_detections(mesh.session)
+    cam = mesh.start("camera", "camera", "--source", str(shared_data / VIDEO), "--flow", "lossless",
+                     "--no-loop", "--max-frames", "240")
+    seen = []
+    deadline = time.monotonic() + 60
+    while len(seen) < 80 and time.monotonic() < deadline:
+        seen += drain(inbox)
+        time.sleep(0.02)
+    a.kill9()
+    killed_at = time.monotonic()
+    assert cam.wait(120) == 0, cam.log()
+    time.sleep(0.5)
+    sub.undeclare()
+    seen += drain(inbox)
+    after = [(t, seq, inst) for t, seq, inst in seen if t > killed_at]
+    assert after and all(inst == "det-b" for t, _, inst in after if t > killed_at + 0.2)
+    seqs = collections.Counter(seq for _, seq, _ in seen)
+    assert sorted(seqs) == list(range(240)), "every frame detected"
+    repeats = [s for s, n in seqs.items() if n > 1]
+    print(f"kill -9 det-a after {sum(1 for x in seen if x[0] <= killed_at)} detections; "
+          f"det-b took over; frames done twice (in flight at the kill): {repeats}")
+    assert len(repeats) <= 2  # at most the dead replica's window
+    # Frames the dead replica held were re-sent: the survivor had them well within 1 s.
+    gap = max(t2 - t1 for (t1, _, _), (t2, _, _) in zip(after, after[1:])) if len(after) > 1 else 0
+    print(f"longest pause in detections after the kill: {gap * 1000:.0f} ms; "
+          f"first detection after the kill: {(after[0][0] - killed_at) * 1000:.0f} ms")
+    assert after[0][0] - killed_at < 1.0
+    assert "end of stream after 240 frames" in cam.log()
+    assert b.alive()
