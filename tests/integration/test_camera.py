@@ -128,3 +128,31 @@ def test_lossless_waits_for_credits_and_splits_work(mesh, tmp_path):
     b.close()
     assert sorted(a.seqs + b.seqs) == list(range(60))
     assert len(a.seqs) >= 10 and len(b.seqs) >= 10, (len(a.seqs), len(b.seqs))
+
+
+@pytest.mark.parametrize("shm", [True, False])
+def test_frames_travel_through_shared_memory(tmp_path, shm):
+    """Zenoh's shared memory must really carry the frames between local processes."""
+    from tests.harness import Proc, client_config, free_port, visionmesh
+
+    port = free_port()
+    cam = Proc("camera", visionmesh("camera", "--source", "synthetic", "--fps", "30", "--no-multicast-scouting",
+                                    "-l", f"tcp/127.0.0.1:{port}", *([] if shm else ["--no-shm"])), tmp_path)
+    try:
+        with zenoh.open(client_config(f"tcp/127.0.0.1:{port}")) as session:
+            sub = session.declare_subscriber("vm/cam0/frame", zenoh.handlers.FifoChannel(64))
+            in_shm = total = 0
+            deadline = time.monotonic() + 20
+            while total < 30 and time.monotonic() < deadline:
+                sample = sub.try_recv()
+                if sample is None:
+                    time.sleep(0.01)
+                    continue
+                total += 1
+                in_shm += sample.payload.as_shm() is not None
+            sub.undeclare()
+    finally:
+        cam.stop()
+    print(f"shm={'on' if shm else 'off'}: {in_shm}/{total} frames arrived in shared memory")
+    assert total == 30
+    assert (in_shm >= 27) if shm else (in_shm == 0)

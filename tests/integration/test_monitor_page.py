@@ -1,0 +1,62 @@
+"""The live page in a real headless Chromium: frames update, the stats appear, a screenshot is kept."""
+import json
+import re
+import shutil
+import subprocess
+import time
+import urllib.request
+
+import pytest
+
+from tests.harness import REPO, Proc, free_port, visionmesh
+
+CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
+                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+ARTIFACTS = REPO / "artifacts"
+
+
+def chromium() -> str:
+    path = shutil.which("chromium") or shutil.which("chromium-browser")
+    if path is None:
+        pytest.fail("Debian's chromium is needed for this test (apt-get install chromium; .ci/run does)")
+    return path
+
+
+def browse(url: str, profile, *extra: str) -> str:
+    out = subprocess.run([chromium(), *CHROMIUM_FLAGS, f"--user-data-dir={profile}", *extra, url],
+                         capture_output=True, text=True, timeout=60)
+    return out.stdout
+
+
+def test_live_page_shows_updating_frames_and_stats(shared_data, tmp_path):
+    port = free_port()
+    up = Proc("up", visionmesh("up", "--source", str(shared_data / "videos/one-by-one-person-detection.mp4"),
+                               "--assets", str(shared_data), "--http", f"127.0.0.1:{port}",
+                               "--quiet", "--log-level", "warning"), tmp_path)
+    url = f"http://127.0.0.1:{port}/"
+    try:
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline:  # until a frame is drawn and a person is counted
+            try:
+                urllib.request.urlopen(url + "api/frame/cam0.jpg", timeout=1).read()
+                stats = json.loads(urllib.request.urlopen(url + "api/stats", timeout=1).read())
+                if stats["cameras"]["cam0"]["unique"].get("person"):
+                    break
+            except (OSError, KeyError):
+                pass
+            time.sleep(0.5)
+        dom = browse(url, tmp_path / "profile1", "--virtual-time-budget=6000", "--dump-dom")
+        shown = [int(n) for n in re.findall(r"frames shown: (\d+)", dom)]
+        print(f"frames the page loaded in 6 s of page time: {shown}")
+        assert shown and shown[0] >= 3, dom[:2000]
+        for expected in ('data-ready="1"', "<td>tracks</td>", "unique person", "<td>detector-0</td>",
+                         'class="up">ready'):
+            assert expected in dom, expected
+        ARTIFACTS.mkdir(exist_ok=True)
+        shot = ARTIFACTS / "monitor_page.png"
+        browse(url, tmp_path / "profile2", "--virtual-time-budget=4000", "--window-size=1280,900",
+               f"--screenshot={shot}")
+        assert shot.stat().st_size > 10_000
+        print(f"screenshot kept at {shot}")
+    finally:
+        up.stop()
