@@ -1,4 +1,6 @@
 """Start late: fetch the tracker's event history, then follow live events without a gap or repeat."""
+import time
+
 import msgspec
 import zenoh
 
@@ -21,10 +23,17 @@ def show(event):
 
 with zenoh.open(common.config(args)) as session:
     live = session.declare_subscriber(f"{args.prefix}/{args.camera}/events", zenoh.handlers.FifoChannel(1024))
-    history = session.get(f"{args.prefix}/{args.camera}/events/history?since={args.since}", timeout=5.0)
-    for reply in history:
-        if reply.ok:
-            show(msgspec.msgpack.decode(reply.ok.payload.to_bytes()))
+    # A session that just connected learns the router's routes within a moment: ask again
+    # a few times if the first query finds no history queryable yet. Every event is a reply
+    # on the same key, so consolidation must be off or only the last one would arrive.
+    for attempt in range(5):
+        replies = [r.ok for r in session.get(f"{args.prefix}/{args.camera}/events/history?since={args.since}",
+                                             timeout=2.0, consolidation=zenoh.ConsolidationMode.NONE) if r.ok]
+        if replies:
+            break
+        time.sleep(0.3)
+    for reply in replies:
+        show(msgspec.msgpack.decode(reply.payload.to_bytes()))
     if not args.no_follow:
         for sample in live:
             show(msgspec.msgpack.decode(sample.payload.to_bytes()))

@@ -33,13 +33,15 @@ with zenoh.open(common.config(args)) as session:
     tracks_sub = session.declare_subscriber(f"{args.prefix}/{args.camera}/tracks", zenoh.handlers.FifoChannel(64))
     saved = 0
     while saved < args.count:
+        tracks = msgspec.msgpack.decode(tracks_sub.recv().payload.to_bytes())
+        # Tracks trail their frame by the detector's latency: by now the frame is in the ring.
         while (sample := frame_sub.try_recv()) is not None:
             frame = msgspec.msgpack.decode(sample.payload.to_bytes())
             if frame["encoding"] == "bgr8":
                 frames[(frame["camera_id"], frame["seq"])] = frame
-        tracks = msgspec.msgpack.decode(tracks_sub.recv().payload.to_bytes())
         frame = frames.pop((tracks["camera_id"], tracks["seq"]), None)
         if frame is None:
+            frames = {k: v for k, v in frames.items() if k[1] > tracks["seq"]}
             continue  # that frame was dropped or not raw: wait for the next
         w, h = frame["width"], frame["height"]
         pixels = bytearray(frame["data"])

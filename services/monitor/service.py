@@ -115,7 +115,9 @@ class Monitor:
 
     def _backfill(self) -> None:
         """Events the log lacks, from every tracker's history, before any live event is handled."""
-        for reply in self.session.get(self.keys.event_history("*"), timeout=3.0):
+        # Each event is its own reply on one key: without consolidation off, only the last arrives.
+        for reply in self.session.get(self.keys.event_history("*"), timeout=3.0,
+                                      consolidation=zenoh.ConsolidationMode.NONE):
             if not reply.ok:
                 continue
             event = self.svc.decode(reply.ok, m.TrackEvent)

@@ -37,6 +37,17 @@ def _decode_any(sample: zenoh.Sample):
     return m.decode(sample.payload.to_bytes(), msg_type, str(sample.encoding))
 
 
+def _ask(get, selector: str, timeout: float) -> list:
+    """Replies to a query, asked again until some come: a session that just connected may not
+    yet know of the queryables (or tokens) the router will tell it about."""
+    deadline = time.monotonic() + timeout
+    while True:
+        replies = [r.ok for r in get(selector, timeout=min(1.0, timeout)) if r.ok]
+        if replies or time.monotonic() >= deadline:
+            return replies
+        time.sleep(0.2)
+
+
 # -- list ------------------------------------------------------------------------------------------
 def add_list_arguments(parser) -> None:
     _common(parser)
@@ -48,27 +59,33 @@ def list_main(args) -> int:
     keys = Keys(s.prefix)
     with open_session(s) as session:
         seen: dict[str, int] = {}
+        tokens: set[str] = set()
 
         def on_sample(sample):
             key = str(sample.key_expr)
             seen[key] = seen.get(key, 0) + 1
 
+        def on_token(sample):
+            (tokens.add if sample.kind == zenoh.SampleKind.PUT else tokens.discard)(str(sample.key_expr))
+
+        # Watch for a while rather than ask once: right after connecting, a query can miss
+        # tokens the router has not told us about yet.
         sub = session.declare_subscriber(f"{s.prefix}/**", on_sample)
-        tokens = [str(r.ok.key_expr) for r in session.liveliness().get(keys.liveliness("*", "*"), timeout=2.0) if r.ok]
+        token_sub = session.liveliness().declare_subscriber(keys.liveliness("*", "*"), on_token, history=True)
+        time.sleep(args.duration)
+        sub.undeclare()
+        token_sub.undeclare()
         print(f"{'service':<10}{'instance':<24}{'host':<20}{'state':<15}")
         for token in sorted(tokens):
             service, instance = keys.parse_service(token)
             host, state = "?", "live"
-            for reply in session.get(keys.stats(service, instance), timeout=1.0):
-                if reply.ok:
-                    try:
-                        st = m.decode(reply.ok.payload.to_bytes(), m.Status, str(reply.ok.encoding))
-                        host, state = st.host, st.state
-                    except m.DecodeError:
-                        pass
+            for reply in _ask(session.get, keys.stats(service, instance), 1.0):
+                try:
+                    st = m.decode(reply.payload.to_bytes(), m.Status, str(reply.encoding))
+                    host, state = st.host, st.state
+                except m.DecodeError:
+                    pass
             print(f"{service:<10}{instance:<24}{host:<20}{state:<15}")
-        time.sleep(args.duration)
-        sub.undeclare()
         print(f"\n{'active key':<48}{'msg/s':>8}")
         for key in sorted(k for k in seen if "/svc/" not in k):
             print(f"{key:<48}{seen[key] / args.duration:>8.1f}")
@@ -212,11 +229,10 @@ def add_stats_arguments(parser) -> None:
 def stats_main(args) -> int:
     s = _settings(args)
     with open_session(s) as session:
-        for reply in session.get(Keys(s.prefix).monitor_stats(), timeout=3.0):
-            if reply.ok:
-                stats = json.loads(reply.ok.payload.to_string())
-                print(json.dumps(stats, indent=2) if args.json else stats_table(stats))
-                return 0
+        for reply in _ask(session.get, Keys(s.prefix).monitor_stats(), 3.0):
+            stats = json.loads(reply.payload.to_string())
+            print(json.dumps(stats, indent=2) if args.json else stats_table(stats))
+            return 0
     print("visionmesh stats: no monitor answered", file=sys.stderr)
     return 1
 
@@ -232,7 +248,7 @@ def health_main(args) -> int:
     s = _settings(args)
     keys = Keys(s.prefix)
     with open_session(s) as session:
-        replies = session.liveliness().get(keys.liveliness(args.service, args.instance), timeout=args.timeout)
-        live = [str(r.ok.key_expr) for r in replies if r.ok]
+        replies = _ask(session.liveliness().get, keys.liveliness(args.service, args.instance), args.timeout)
+        live = [str(r.key_expr) for r in replies]
     print(f"{args.service} {'up: ' + ', '.join(live) if live else 'down'}")
     return 0 if live else 1

@@ -1,0 +1,121 @@
+"""`visionmesh list/echo/hz/stats/health` and the standalone examples against a running pipeline."""
+import ast
+import json
+import subprocess
+import sys
+import time
+
+import pytest
+import yaml
+
+from tests.harness import REPO, visionmesh
+
+VIDEO = "videos/one-by-one-person-detection.mp4"
+
+
+@pytest.fixture(scope="module")
+def pipeline(tmp_path_factory, shared_data):
+    from tests.harness import Mesh
+
+    mesh = Mesh(tmp_path_factory.mktemp("pipeline"))
+    try:
+        # From frame 150 a person is in view at once, so events come early.
+        mesh.start("camera", "camera", "--source", str(shared_data / VIDEO), "--fps", "15", "--start-frame", "150")
+        mesh.start("detector", "detector", "--instance", "detector-0", "--assets", str(shared_data))
+        mesh.start("tracker", "tracker")
+        mesh.start("monitor", "monitor", "--http", "")
+        for service, instance in [("camera", "cam0"), ("detector", "detector-0"), ("tracker", "*"), ("monitor", "*")]:
+            mesh.wait_ready(service, instance)
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            if mesh.stats("tracker", "*").counters.get("events_new", 0) >= 1:
+                break
+            time.sleep(0.5)
+        yield mesh
+    finally:
+        mesh.close()
+
+
+def tool(mesh, *args, timeout=30):
+    out = subprocess.run(visionmesh(*args, "-e", mesh.endpoint, "--no-multicast-scouting"),
+                         capture_output=True, text=True, timeout=timeout, cwd=REPO)
+    return out
+
+
+def example(mesh, name, *args, timeout=30):
+    argv = [sys.executable, str(REPO / "examples" / name), "-e", mesh.endpoint, "--no-multicast-scouting", *args]
+    return subprocess.run(argv, capture_output=True, text=True, timeout=timeout, cwd=REPO / "examples")
+
+
+def first_lines(mesh, name, n, timeout=30):
+    """Run an example that follows a stream forever; keep its first ``n`` lines, then stop it."""
+    argv = [sys.executable, str(REPO / "examples" / name), "-e", mesh.endpoint, "--no-multicast-scouting"]
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, text=True, cwd=REPO / "examples")
+    lines = []
+    try:
+        deadline = time.monotonic() + timeout
+        while len(lines) < n and time.monotonic() < deadline:
+            line = proc.stdout.readline()
+            if line:
+                lines.append(line.strip())
+    finally:
+        proc.kill()
+        proc.wait(5)
+    return lines
+
+
+def test_list_shows_services_and_keys(pipeline):
+    out = tool(pipeline, "list", "--duration", "1.5")
+    assert out.returncode == 0, out.stderr
+    print(out.stdout)
+    for name in ("camera", "detector", "tracker", "monitor", "router"):
+        assert name in out.stdout
+    assert "vm/cam0/frame" in out.stdout and "vm/cam0/tracks" in out.stdout
+
+
+def test_echo_json_and_yaml(pipeline):
+    out = tool(pipeline, "echo", "cam0/detections", "--once")
+    msg = json.loads(out.stdout)
+    assert msg["type"] == "Detections" and msg["camera_id"] == "cam0" and "detections" in msg
+    out = tool(pipeline, "echo", "cam0/frame", "--once", "--format", "yaml")
+    frame = yaml.safe_load(out.stdout.split("---")[0])
+    assert frame["type"] == "Frame" and frame["data"] == f"<{768 * 432 * 3} bytes>"
+    raw = json.loads(tool(pipeline, "echo", "cam0/tracks", "--once", "--raw").stdout)
+    assert raw["encoding"] == "application/msgpack;visionmesh.Tracks/1" and "tracks" in raw["payload"]
+
+
+def test_hz_measures_rate_and_latency(pipeline):
+    out = tool(pipeline, "hz", "cam0/frame", "--duration", "3.5")
+    print(out.stdout)
+    lines = [line for line in out.stdout.splitlines() if line.startswith("rate")]
+    assert lines, out.stdout + out.stderr
+    rate = float(lines[-1].split()[1])
+    assert 10 < rate < 20  # the camera publishes at 15 fps
+    assert "jitter" in lines[-1] and "bw" in lines[-1] and "latency p50" in lines[-1]
+
+
+def test_stats_and_health(pipeline):
+    out = tool(pipeline, "stats")
+    assert out.returncode == 0 and "camera cam0" in out.stdout and "detections" in out.stdout, out.stderr
+    assert json.loads(tool(pipeline, "stats", "--json").stdout)["cameras"]["cam0"]["stages"]["tracks"]["frames"] > 0
+    assert tool(pipeline, "health", "detector").returncode == 0
+    assert tool(pipeline, "health", "camera", "cam0").returncode == 0
+    missing = tool(pipeline, "health", "camera", "nosuchcam", "--timeout", "1")
+    assert missing.returncode == 1 and "down" in missing.stdout
+
+
+def test_examples_print_count_backfill_and_save(pipeline, tmp_path):
+    lines = first_lines(pipeline, "print_detections.py", 3)
+    assert len(lines) == 3 and all(line.startswith("cam0 #") for line in lines), lines
+    counts = first_lines(pipeline, "count_unique.py", 1)
+    assert counts and ast.literal_eval(counts[0]).get("cam0/person", 0) >= 1, counts  # from the history alone
+    history = example(pipeline, "backfill_events.py", "--no-follow")
+    assert history.returncode == 0, history.stderr
+    kinds = [line.split()[1] for line in history.stdout.splitlines()]
+    assert "new" in kinds, history.stdout
+    ids = [int(line.split()[0]) for line in history.stdout.splitlines()]
+    assert ids == sorted(set(ids)), "no repeats, in order"
+    saved = example(pipeline, "save_annotated.py", "--out", str(tmp_path / "ann"), "--count", "2")
+    assert saved.returncode == 0, saved.stderr
+    images = sorted((tmp_path / "ann").glob("cam0_*.ppm"))
+    assert len(images) == 2 and images[0].read_bytes().startswith(b"P6 768 432 255\n")
