@@ -199,8 +199,8 @@ def main(args) -> int:
                     print(status_line(_query_monitor(session, keys)), flush=True)
         finally:
             status_sub.undeclare()
-            order = [s.camera_id] + [c for c in sup.children if c.startswith("detector-")]
-            sup.stop_all(timeout_s=4.0, order=order)
+            detectors = [c for c in sup.children if c.startswith("detector-")]
+            sup.stop_all(timeout_s=4.5, stages=[[s.camera_id, *detectors], ["tracker"]])
     return code
 
 

@@ -96,23 +96,40 @@ class Supervisor:
     def running(self) -> list[Child]:
         return [c for c in self.children.values() if c.proc is not None]
 
-    def stop_all(self, timeout_s: float = 4.0, order: list[str] | None = None) -> None:
-        """SIGTERM every child (in ``order`` first), SIGKILL what is left after the timeout."""
+    def stop_all(self, timeout_s: float = 4.0, stages: list[list[str]] | None = None) -> None:
+        """SIGTERM the children stage by stage (the rest last), SIGKILL what outlives the timeout.
+
+        Stages let producers stop before consumers, so the tracker's final events still reach a
+        running monitor.
+        """
         self.stopping = True
-        names = (order or []) + [n for n in self.children if n not in (order or [])]
-        for name in names:
-            child = self.children[name]
-            if child.proc is not None and child.proc.poll() is None:
-                child.proc.send_signal(signal.SIGTERM)
+        stages = [list(stage) for stage in (stages or [])]
+        staged = {name for stage in stages for name in stage}
+        stages.append([n for n in self.children if n not in staged])
         deadline = time.monotonic() + timeout_s
+        for i, stage in enumerate(stages):
+            # Each stage may use its share of what is left, the last one all of it.
+            stage_deadline = deadline - (deadline - time.monotonic()) * (len(stages) - 1 - i) / len(stages)
+            children = [self.children[n] for n in stage if n in self.children]
+            for child in children:
+                if child.proc is not None and child.proc.poll() is None:
+                    child.proc.send_signal(signal.SIGTERM)
+            for child in children:
+                if child.proc is None:
+                    continue
+                try:
+                    child.proc.wait(max(0.0, stage_deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    if i < len(stages) - 1:
+                        continue  # it may still finish while the next stage stops
+                    log.warning("%s did not stop in time: killing it", child.name)
+                    child.proc.kill()
+                    child.proc.wait()
         for child in self.children.values():
-            if child.proc is None:
-                continue
-            try:
-                child.proc.wait(max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                log.warning("%s did not stop in time: killing it", child.name)
-                child.proc.kill()
+            if child.proc is not None:
+                if child.proc.poll() is None:
+                    log.warning("%s did not stop in time: killing it", child.name)
+                    child.proc.kill()
                 child.proc.wait()
-            child.exit_code = child.proc.returncode
-            child.proc = None
+                child.exit_code = child.proc.returncode
+                child.proc = None

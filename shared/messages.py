@@ -18,6 +18,7 @@ from msgspec import Meta, Struct
 
 SCHEMA_PREFIX = "visionmesh."
 MAX_PAYLOAD_BYTES = 32 * 1024 * 1024
+INT64_MAX = 2**63 - 1
 
 Encoding = Literal["bgr8", "rgb8", "mono8", "jpeg"]
 CHANNELS = {"bgr8": 3, "rgb8": 3, "mono8": 1}
@@ -67,11 +68,12 @@ class Frame(Message, kw_only=True):
 class FrameHeader(Struct, array_like=True):
     """Sent as the Zenoh attachment of every Frame, so that consumers that only count frames
     (the monitor) or filter them (lossless replicas) never copy or decode the pixels.
-    On the wire: a MessagePack array ``[seq, stamp_ns, assignee]``."""
+    On the wire: a MessagePack array ``[seq, stamp_ns, assignee, stream]``."""
 
     seq: int
     stamp_ns: int
     assignee: str = ""
+    stream: str = ""
 
 
 _HEADER_DECODER = None
@@ -106,6 +108,7 @@ class Detections(Message, kw_only=True):
     camera_id: str
     seq: FrameRef
     stamp_ns: FrameStamp
+    stream: D(str, "The frame's camera run (``Frame.stream``): seqs restart with a new run.") = ""
     width: D(Dimension, "The frame's width in pixels.")
     height: D(Dimension, "The frame's height in pixels.")
     model: D(str, "Model name (its file stem).")
@@ -139,6 +142,7 @@ class Tracks(Message, kw_only=True):
     camera_id: str
     seq: FrameRef
     stamp_ns: FrameStamp
+    stream: D(str, "The frame's camera run (``Frame.stream``).") = ""
     detections_publish_ns: D(NonNegInt, '``Detections.publish_ns`` of the input, for per-stage latency.')
     tracking_ms: float
     publish_ns: NonNegInt
@@ -262,6 +266,9 @@ def _check_box(box: list[float], width: int, height: int, what: str) -> None:
 
 
 def _check_detections(msg: Detections) -> None:
+    # MessagePack carries up to uint64; the tracker holds stamps and classes in int64 arrays.
+    if msg.stamp_ns > INT64_MAX or any(det.class_id > INT64_MAX for det in msg.detections):
+        raise DecodeError("Detections: stamp_ns or class_id beyond int64")
     for det in msg.detections:
         if not math.isfinite(det.score):
             raise DecodeError(f"Detections: score {det.score} is not finite")

@@ -146,7 +146,8 @@ class Service:
         params = str(query.parameters)
         if "reset" in params.split(";"):
             self.on_reset()
-        query.reply(query.key_expr, m.encode(self.status()),
+        # Our own key: replies to a wildcard query under its key would be merged into one.
+        query.reply(self.keys.stats(self.kind, self.instance), m.encode(self.status()),
                     encoding=zenoh.Encoding(m.Status.wire_encoding()))
 
     def on_reset(self) -> None:

@@ -176,7 +176,7 @@ class Camera:
 
     def _publish(self, frame: m.Frame) -> None:
         frame.publish_ns = time.time_ns()
-        header = m.encode(m.FrameHeader(frame.seq, frame.stamp_ns, frame.assignee))
+        header = m.encode(m.FrameHeader(frame.seq, frame.stamp_ns, frame.assignee, frame.stream))
         self.pub.put(m.encode(frame), attachment=header)
         self.svc.counters["frames_published"] += 1
 

@@ -57,6 +57,7 @@ class DetectorService:
         self.givers: dict[str, CreditGiver] = {}
         self.givers_lock = threading.Lock()
         self.inference_ms: deque[float] = deque(maxlen=200)
+        self.last_seq: dict[str, tuple[str, int]] = {}
         self.svc.info.update(model=detector.name, family=detector.family, flow=s.flow,
                              providers=",".join(detector.session.get_providers()))
         frames_key = self.svc.keys.frame("*")
@@ -146,9 +147,11 @@ class DetectorService:
             frame = self.svc.decode(sample, m.Frame)
             if frame is None or not self._serves(frame.camera_id):
                 continue
-            if not self.lossless and not self._mine(frame.seq):
-                self.svc.counters["frames_for_other_replicas"] += 1
-                continue
+            if not self.lossless:
+                if not self._mine(frame.seq):
+                    self.svc.counters["frames_for_other_replicas"] += 1
+                    continue
+                self._count_dropped(frame)
             if self.lossless:
                 with self.givers_lock:
                     giver = self.givers.get(frame.camera_id)
@@ -172,6 +175,13 @@ class DetectorService:
                 self._update_gauges()
         return 0
 
+    def _count_dropped(self, frame: m.Frame) -> None:
+        """Live flow: frames of ours between two we detected were dropped (skipped or lost)."""
+        prev = self.last_seq.get(frame.camera_id)
+        if prev is not None and prev[0] == frame.stream and frame.seq > prev[1]:
+            self.svc.counters["frames_dropped"] += max(0, (frame.seq - prev[1]) // len(self.replicas) - 1)
+        self.last_seq[frame.camera_id] = (frame.stream, frame.seq)
+
     def _process(self, frame: m.Frame) -> None:
         try:
             image = frame_image(frame)
@@ -185,7 +195,8 @@ class DetectorService:
         t = result.timings
         self.inference_ms.append(t.inference_ms)
         msg = m.Detections(
-            camera_id=frame.camera_id, seq=frame.seq, stamp_ns=frame.stamp_ns, width=frame.width,
+            camera_id=frame.camera_id, seq=frame.seq, stamp_ns=frame.stamp_ns, stream=frame.stream,
+            width=frame.width,
             height=frame.height, model=self.detector.name, instance=self.svc.instance,
             preprocess_ms=t.preprocess_ms, inference_ms=t.inference_ms,
             postprocess_ms=t.postprocess_ms, publish_ns=time.time_ns(),

@@ -149,13 +149,13 @@ class Monitor:
             key, header = item
             cam = self.camera(key.rsplit("/", 2)[-2])
             gaps = cam.stages["frame"].seqs.gaps
-            cam.on_frame(header.seq, header.stamp_ns, now)
+            cam.on_frame(header.seq, header.stamp_ns, now, header.stream)
             self.metrics.stage(cam.camera_id, "frame", (now - header.stamp_ns) / 1e9,
                                cam.stages["frame"].seqs.gaps - gaps)
         elif kind == "frame_full":
             frame = self.svc.decode(item, m.Frame)
             if frame is not None:
-                self.camera(frame.camera_id).on_frame(frame.seq, frame.stamp_ns, now)
+                self.camera(frame.camera_id).on_frame(frame.seq, frame.stamp_ns, now, frame.stream)
         elif kind in ("detections", "tracks"):
             msg = self.svc.decode(item, m.Detections if kind == "detections" else m.Tracks)
             if msg is None:

@@ -54,9 +54,17 @@ class SeqCounter:
     last: int | None = None
     gaps: int = 0
     out_of_order: int = 0
+    stream: str = ""
+    restarts: int = 0
 
-    def add(self, seq: int) -> bool:
-        """False for a repeat of the last seq or an older one (counted, not a new frame)."""
+    def add(self, seq: int, stream: str = "") -> bool:
+        """False for a repeat of the last seq or an older one (counted, not a new frame).
+        A new camera run (``stream``) starts its seqs again: no gap, no repeat."""
+        if stream != self.stream:
+            if self.stream:
+                self.restarts += 1
+                self.last = None
+            self.stream = stream
         if self.last is not None and seq <= self.last:
             if seq == self.last:
                 self.duplicates += 1
@@ -83,8 +91,8 @@ class StageStats:
         self.arrivals = SlidingWindow(self.window_s)
         self.latency_ms = SlidingWindow(self.window_s)
 
-    def add(self, seq: int, stamp_ns: int, now_ns: int) -> bool:
-        if not self.seqs.add(seq):
+    def add(self, seq: int, stamp_ns: int, now_ns: int, stream: str = "") -> bool:
+        if not self.seqs.add(seq, stream):
             return False
         self.arrivals.add(now_ns)
         self.latency_ms.add(now_ns, (now_ns - stamp_ns) / 1e6)
@@ -103,15 +111,15 @@ class CameraStats:
         self.last_tracks = None
         self.trails: dict[int, deque] = {}
 
-    def on_frame(self, seq: int, stamp_ns: int, now_ns: int) -> None:
-        self.stages["frame"].add(seq, stamp_ns, now_ns)
+    def on_frame(self, seq: int, stamp_ns: int, now_ns: int, stream: str = "") -> None:
+        self.stages["frame"].add(seq, stamp_ns, now_ns, stream)
 
     def on_detections(self, msg, now_ns: int) -> None:
-        if self.stages["detections"].add(msg.seq, msg.stamp_ns, now_ns):
+        if self.stages["detections"].add(msg.seq, msg.stamp_ns, now_ns, msg.stream):
             self.inference_ms.add(now_ns, msg.inference_ms)
 
     def on_tracks(self, msg, now_ns: int) -> None:
-        if not self.stages["tracks"].add(msg.seq, msg.stamp_ns, now_ns):
+        if not self.stages["tracks"].add(msg.seq, msg.stamp_ns, now_ns, msg.stream):
             return
         self.active_tracks = sum(1 for t in msg.tracks if t.state == "tracked")
         self.last_tracks = msg
@@ -139,7 +147,8 @@ class CameraStats:
         for name, st in self.stages.items():
             stages[name] = {"fps": round(st.arrivals.rate(now_ns), 2), "frames": st.seqs.count,
                             "seq_gaps": st.seqs.gaps, "duplicates": st.seqs.duplicates,
-                            "out_of_order": st.seqs.out_of_order, "last_seq": st.seqs.last}
+                            "out_of_order": st.seqs.out_of_order, "last_seq": st.seqs.last,
+                            "camera_restarts": st.seqs.restarts}
         frames = self.stages["frame"].seqs.count
         detected = self.stages["detections"].seqs.count
         tracked = self.stages["tracks"].seqs.count

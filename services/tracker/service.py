@@ -50,6 +50,7 @@ class CameraState:
     labels: dict[int, str] = field(default_factory=dict)
     frames: deque = field(default_factory=lambda: deque(maxlen=4))
     thumbs: dict[int, tuple[float, bytes]] = field(default_factory=dict)
+    stream: str = ""
     end_of_stream_seq: int | None = None
     last_activity: float = 0.0
     flushed: bool = False
@@ -131,6 +132,8 @@ class TrackerService:
                 if msg is not None:
                     state = self._camera(msg.camera_id)
                     state.last_activity = now
+                    if msg.stream != state.stream:
+                        self._new_stream(state, msg.stream, now)
                     for ready in state.reorder.push(msg.seq, msg, now, msg.instance):
                         self._apply(state, ready)
                         window_n += 1
@@ -149,13 +152,31 @@ class TrackerService:
             self._flush(camera_id, state)
         return 0
 
+    def _new_stream(self, state: CameraState, stream: str, now: float) -> None:
+        """The camera restarted: its seqs start again, so ordering starts again too. What is
+        still buffered from the old run goes first; the tracks live on (stamps are wall-clock)."""
+        for ready in state.reorder.flush():
+            self._apply(state, ready)
+        stats = state.reorder.stats
+        state.reorder = Reorderer(state.reorder.max_delay_s, state.reorder.max_count,
+                                  wait_for_gaps=state.reorder.wait_for_gaps, stats=stats)
+        state.stream = stream
+        state.end_of_stream_seq, state.flushed = None, False
+
     def _on_camera_status(self, sample) -> None:
         status = self.svc.decode(sample, m.Status)
         if status is None or status.state != "end_of_stream":
             return
+        try:
+            last_seq = int(status.info.get("last_seq", "-1"))
+        except ValueError:  # free-form info: a well-formed Status may still carry nonsense
+            self.svc.counters["decode_errors"] += 1
+            self.svc.warn.warning(f"decode:{sample.key_expr}", f"rejected message on"
+                                  f" {sample.key_expr}: Status: last_seq is not an integer")
+            return
         state = self._camera(status.info.get("camera_id", status.instance))
         if state.end_of_stream_seq is None:
-            state.end_of_stream_seq = int(status.info.get("last_seq", "-1"))
+            state.end_of_stream_seq = last_seq
             state.last_activity = time.monotonic()
 
     def _maybe_end(self, camera_id: str, state: CameraState, now: float) -> None:
@@ -186,7 +207,7 @@ class TrackerService:
                           box=[float(v) for v in t.box], velocity=[float(v) for v in t.velocity],
                           age_s=float(t.age_s), hits=int(t.hits), state=t.state) for t in out]
         self._pub(msg.camera_id, "tracks").put(m.encode(m.Tracks(
-            camera_id=msg.camera_id, seq=msg.seq, stamp_ns=msg.stamp_ns,
+            camera_id=msg.camera_id, seq=msg.seq, stamp_ns=msg.stamp_ns, stream=msg.stream,
             detections_publish_ns=msg.publish_ns, tracking_ms=tracking_ms, publish_ns=time.time_ns(),
             tracks=tracks)))
         self.svc.counters["frames_tracked"] += 1
@@ -205,7 +226,12 @@ class TrackerService:
                 frame = self.svc.decode(frames[seq], m.Frame)
                 if frame is None:
                     return
-                image = frame_image(frame)
+                try:
+                    image = frame_image(frame)
+                except m.DecodeError as exc:  # a JPEG that does not decode
+                    self.svc.counters["decode_errors"] += 1
+                    self.svc.warn.warning("jpeg", f"rejected frame {frame.camera_id}/{seq}: {exc}")
+                    return
             state.thumbs[int(t.track_id)] = (float(t.score), jpeg_crop(image, t.box))
 
     def _publish_events(self, state: CameraState, camera_id: str, events) -> None:
