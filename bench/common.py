@@ -1,0 +1,108 @@
+"""What every benchmark shares: result rows, interleaved repetitions, medians, machine info.
+
+Every figure is measured side by side with its anchor in the same run: the two alternate, rep
+after rep, and the median of each is compared. On a noisy shared machine the ratio is what
+means something, not the absolute times.
+"""
+from __future__ import annotations
+
+import os
+import platform
+import statistics
+import subprocess
+import sys
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@dataclass
+class Row:
+    bench: str
+    metric: str
+    ours: float
+    anchor: float | None = None
+    anchor_name: str = ""
+    unit: str = ""
+    target: str = ""
+    """e.g. '>= 0.95x' or '<= +0.1 ms'; empty for figures reported without a target."""
+    met: bool | None = None
+    note: str = ""
+    samples: dict = field(default_factory=dict)
+
+    @property
+    def ratio(self) -> float | None:
+        if self.anchor in (None, 0):
+            return None
+        return self.ours / self.anchor
+
+    def as_dict(self) -> dict:
+        d = asdict(self)
+        d["ratio"] = self.ratio
+        return d
+
+
+def interleaved(runs: dict[str, Callable[[], float]], reps: int) -> dict[str, list[float]]:
+    """Call each run once per rep, in alternating order, and collect the values."""
+    out: dict[str, list[float]] = {name: [] for name in runs}
+    names = list(runs)
+    for rep in range(reps):
+        for name in names if rep % 2 == 0 else reversed(names):
+            out[name].append(runs[name]())
+    return out
+
+
+def median(values: list[float]) -> float:
+    return statistics.median(values) if values else float("nan")
+
+
+def ratio_row(bench: str, metric: str, values: dict[str, list[float]], ours: str, anchor: str,
+              unit: str, min_ratio: float | None = None, note: str = "") -> Row:
+    o, a = median(values[ours]), median(values[anchor])
+    row = Row(bench, metric, o, a, anchor, unit, note=note,
+              samples={k: [round(v, 4) for v in vs] for k, vs in values.items()})
+    if min_ratio is not None:
+        row.target = f">= {min_ratio:g}x"
+        row.met = row.ratio is not None and row.ratio >= min_ratio
+    return row
+
+
+def python() -> str:
+    return sys.executable
+
+
+def machine() -> dict:
+    info = {"python": platform.python_version(), "platform": platform.platform(),
+            "cpus": os.cpu_count(), "processor": platform.processor()}
+    try:
+        model = [line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
+                 if line.startswith("model name")]
+        info["cpu"] = model[0] if model else ""
+        info["memory_gb"] = round(int(Path("/proc/meminfo").read_text().split()[1]) / 2**20, 1)
+    except OSError:
+        pass
+    try:
+        info["commit"] = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO,
+                                        capture_output=True, text=True).stdout.strip()
+    except OSError:
+        pass
+    return info
+
+
+def assets_dir() -> Path:
+    """The test material: $VISIONMESH_ASSETS or ../shared/data beside the checkout."""
+    env = os.environ.get("VISIONMESH_ASSETS")
+    return Path(env) if env else REPO.parent / "shared" / "data"
+
+
+def peak_rss_mb(pid: int) -> float | None:
+    """VmHWM: the most resident memory the process ever had."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        return None
+    return None
