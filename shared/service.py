@@ -32,6 +32,16 @@ def default_instance(kind: str) -> str:
     return f"{kind}-{host}-{os.getpid()}"
 
 
+def declare_publisher(session: zenoh.Session, key: str, msg_type: type[m.Message], *,
+                      lossless: bool = False, express: bool = False) -> zenoh.Publisher:
+    """A publisher for ``msg_type``: lossless streams block rather than drop, live ones drop
+    rather than queue, and the encoding names the message and its version."""
+    return session.declare_publisher(
+        key, encoding=zenoh.Encoding(msg_type.wire_encoding()), express=express,
+        reliability=zenoh.Reliability.RELIABLE,
+        congestion_control=zenoh.CongestionControl.BLOCK if lossless else zenoh.CongestionControl.DROP)
+
+
 class RateLimitedLog:
     """At most one line per ``interval_s`` per key; the lines held back are counted in the next."""
 
@@ -109,11 +119,7 @@ class Service:
     # -- transport -------------------------------------------------------------------------
     def publisher(self, key: str, msg_type: type[m.Message], *, lossless: bool = False,
                   express: bool = False):
-        """Lossless streams block rather than drop; live ones drop rather than queue."""
-        return self.session.declare_publisher(
-            key, encoding=zenoh.Encoding(msg_type.wire_encoding()), express=express,
-            reliability=zenoh.Reliability.RELIABLE,
-            congestion_control=zenoh.CongestionControl.BLOCK if lossless else zenoh.CongestionControl.DROP)
+        return declare_publisher(self.session, key, msg_type, lossless=lossless, express=express)
 
     # -- decoding ----------------------------------------------------------------------------
     def decode(self, sample: zenoh.Sample, expected: type[m.Message]):

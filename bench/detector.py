@@ -1,0 +1,121 @@
+"""Detector: the service's lossless throughput against a bare ``session.run`` loop and against
+an in-process loop of the same preprocess, inference and postprocess code.
+
+All three run YOLOX-Nano with the same onnxruntime thread count on the same synthetic frames
+(the service gets them from a real camera process, lossless, as fast as its credits allow).
+"""
+from __future__ import annotations
+
+import os
+import queue
+import signal
+import socket
+import subprocess
+import time
+
+import numpy as np
+
+from bench.common import REPO, Row, assets_dir, interleaved, python, ratio_row
+
+THREADS = 2
+
+
+def _model_path() -> str:
+    return str(assets_dir() / "models" / "yolox_nano.onnx")
+
+
+def _frames(n: int) -> list[np.ndarray]:
+    from services.camera.sources import SyntheticSource
+
+    src = SyntheticSource(640, 480)
+    return [src.read() for _ in range(n)]
+
+
+def bare_loop(frames: int) -> float:
+    import onnxruntime as ort
+
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = THREADS
+    session = ort.InferenceSession(_model_path(), opts, providers=["CPUExecutionProvider"])
+    tensor = np.random.default_rng(0).random((1, 3, 416, 416), np.float32) * 255
+    for _ in range(5):
+        session.run(None, {"images": tensor})
+    t0 = time.perf_counter()
+    for _ in range(frames):
+        session.run(None, {"images": tensor})
+    return frames / (time.perf_counter() - t0)
+
+
+def in_process_loop(frames: int, images: list[np.ndarray]) -> float:
+    from services.detector.model import load_model
+
+    detector = load_model(_model_path(), threads=THREADS)
+    detector.warmup(5)
+    t0 = time.perf_counter()
+    for i in range(frames):
+        detector.detect(images[i % len(images)])
+    return frames / (time.perf_counter() - t0)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def service_loop(frames: int, warmup: int = 20) -> float:
+    """Detections/s of a detector process fed by a lossless camera process."""
+    import zenoh
+
+    det_port, cam_port = _free_port(), _free_port()
+    prefix = f"bench{os.getpid()}"
+    common = ["--prefix", prefix, "--no-multicast-scouting", "--log-level", "warning"]
+    det = subprocess.Popen([python(), "-m", "services", "detector", "--flow", "lossless", "--threads", str(THREADS),
+                            "--model", _model_path(), "--instance", "bench-det", "-l", f"tcp/127.0.0.1:{det_port}",
+                            "-e", f"tcp/127.0.0.1:{cam_port}", *common], cwd=REPO, start_new_session=True)
+    cam = None
+    conf = zenoh.Config()
+    conf.insert_json5("connect/endpoints", f'["tcp/127.0.0.1:{det_port}"]')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    arrivals: queue.SimpleQueue = queue.SimpleQueue()
+    try:
+        with zenoh.open(conf) as session:
+            sub = session.declare_subscriber(f"{prefix}/*/detections", lambda s: arrivals.put(time.perf_counter()))
+            deadline = time.monotonic() + 60
+            while not any(r.ok for r in session.liveliness().get(f"{prefix}/svc/detector/*", timeout=0.5)):
+                if time.monotonic() > deadline or det.poll() is not None:
+                    raise RuntimeError("the detector did not become ready")
+            cam = subprocess.Popen([python(), "-m", "services", "camera", "--source", "synthetic", "--flow", "lossless",
+                                    "--no-loop", "--max-frames", str(frames + warmup), "-l", f"tcp/127.0.0.1:{cam_port}",
+                                    "-e", f"tcp/127.0.0.1:{det_port}", *common], cwd=REPO, start_new_session=True)
+            stamps = [arrivals.get(timeout=60) for _ in range(frames + warmup)]
+            sub.undeclare()
+        timed = stamps[warmup:]
+        return (len(timed) - 1) / (timed[-1] - timed[0])
+    finally:
+        for proc in (cam, det):
+            if proc is not None and proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+                try:
+                    proc.wait(5)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
+
+
+def run(quick: bool = False) -> list[Row]:
+    reps = 2 if quick else 4
+    frames = 100 if quick else 300
+    images = _frames(50)
+    values = interleaved({
+        "service": lambda: service_loop(frames),
+        "bare session.run": lambda: bare_loop(frames),
+        "in-process loop": lambda: in_process_loop(frames, images),
+    }, reps)
+    note = f"YOLOX-Nano 416x416, {THREADS} onnxruntime threads, {frames} frames per rep, {reps} reps"
+    return [
+        ratio_row("detector", "service vs bare session.run", values, "service", "bare session.run", "fps",
+                  min_ratio=0.9, note=note),
+        ratio_row("detector", "service vs in-process loop", values, "service", "in-process loop", "fps",
+                  min_ratio=0.95),
+    ]

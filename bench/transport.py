@@ -1,0 +1,62 @@
+"""Transport: 640x480 bgr8 frames between two processes, visionmesh's path against raw zenoh."""
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+
+from bench.common import REPO, Row, interleaved, median, python, ratio_row
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _pair(mode: str, shm: bool, count: int, rate: float) -> dict:
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    common = ["--mode", mode, "--endpoint", endpoint, "--count", str(count), "--rate", str(rate),
+              "--shm", str(int(shm))]
+    sub = subprocess.Popen([python(), "-m", "bench.transport_peer", "sub", *common], cwd=REPO,
+                           stdout=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        assert sub.stdout.readline().strip() == "ready"
+        pub = subprocess.run([python(), "-m", "bench.transport_peer", "pub", *common], cwd=REPO,
+                             timeout=120, start_new_session=True)
+        assert pub.returncode == 0
+        out, _ = sub.communicate(timeout=60)
+        return json.loads(out.strip().splitlines()[-1])
+    finally:
+        if sub.poll() is None:
+            sub.kill()
+            sub.wait()
+
+
+def run(quick: bool = False) -> list[Row]:
+    reps = 2 if quick else 5
+    count = 600 if quick else 2000
+    rows = []
+    for shm in (True, False):
+        label = "shm on" if shm else "shm off"
+        results: dict[str, list[dict]] = {"raw": [], "ours": []}
+
+        def throughput(mode):
+            def once():
+                r = _pair(mode, shm, count, 0.0)
+                results[mode].append(r)
+                return r["msg_per_s"]
+            return once
+
+        values = interleaved({"ours": throughput("ours"), "raw": throughput("raw")}, reps)
+        shm_share = median([r["in_shm"] / max(1, r["received"]) for r in results["ours"]])
+        rows.append(ratio_row("transport", f"throughput, {label}", values, "ours", "raw", "msg/s",
+                              min_ratio=0.95 if shm else None,
+                              note=f"{100 * shm_share:.0f}% of our frames arrived in shared memory"))
+        lat = interleaved({"ours": lambda: _pair("ours", shm, 300, 100.0)["p50_ms"],
+                           "raw": lambda: _pair("raw", shm, 300, 100.0)["p50_ms"]}, reps)
+        o, a = median(lat["ours"]), median(lat["raw"])
+        rows.append(Row("transport", f"p50 latency at 100 msg/s, {label}", o, a, "raw", "ms",
+                        target="<= raw + 0.1 ms" if shm else "", met=(o - a <= 0.1) if shm else None,
+                        samples=lat))
+    return rows

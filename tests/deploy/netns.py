@@ -1,0 +1,182 @@
+"""Test hosts as Linux network namespaces on one private bridge, and an observer to run there.
+
+Each host is a namespace with one veth (``eth0``, 10.231.0.N/24) whose peer sits on a bridge in
+a namespace of its own, like machines on one switch. Nothing is created in the root namespace
+and nothing routes out: deleting the namespaces removes every link. Names carry this process's
+id, so parallel runs never collide.
+
+``python -m tests.deploy.netns observe ...`` is the observer, run inside one of the hosts (the
+test process itself stays in the root namespace, which cannot reach them).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+SUBNET = "10.231.0"
+
+
+def _ip(*args: str, check: bool = True) -> subprocess.CompletedProcess:
+    done = subprocess.run(["ip", *args], capture_output=True, text=True, timeout=10)
+    if check and done.returncode != 0:
+        raise RuntimeError(f"ip {' '.join(args)}: {done.stderr.strip()}")
+    return done
+
+
+def require_netns() -> None:
+    """Skip, saying why, where namespaces cannot be made."""
+    if os.geteuid() != 0:
+        pytest.skip("network namespaces need root (CI runs as root)")
+    if shutil.which("ip") is None:
+        pytest.skip("the `ip` tool is missing: apt-get install iproute2 (.ci/run does)")
+    probe = f"vmt{os.getpid()}-probe"
+    done = _ip("netns", "add", probe, check=False)
+    _ip("netns", "del", probe, check=False)
+    if done.returncode != 0:
+        pytest.skip(f"cannot create a network namespace here: {done.stderr.strip()}")
+
+
+class Hosts:
+    """``with Hosts(["router", "cam"]) as hosts:`` then ``hosts.address("cam")``, ``hosts.run_in(...)``."""
+
+    def __init__(self, names: list[str]):
+        self.tag = f"vmt{os.getpid()}"
+        self.names = list(names)
+        self.switch = f"{self.tag}-switch"
+        self.created: list[str] = []
+
+    def netns(self, name: str) -> str:
+        return f"{self.tag}-{name}"
+
+    def address(self, name: str) -> str:
+        return f"{SUBNET}.{self.names.index(name) + 1}"
+
+    def run_in(self, name: str, argv: list[str]) -> list[str]:
+        """``argv`` inside host ``name``; ``ip netns exec`` execs it, so its PID is the service's."""
+        return ["ip", "netns", "exec", self.netns(name), *argv]
+
+    def __enter__(self) -> "Hosts":
+        try:
+            self._add(self.switch)
+            _ip("-n", self.switch, "link", "add", "br0", "type", "bridge")
+            _ip("-n", self.switch, "link", "set", "br0", "up")
+            for i, name in enumerate(self.names):
+                ns, port = self.netns(name), f"p{i}"
+                self._add(ns)
+                _ip("link", "add", "eth0", "netns", ns, "type", "veth",
+                    "peer", "name", port, "netns", self.switch)
+                _ip("-n", self.switch, "link", "set", port, "master", "br0", "up")
+                _ip("-n", ns, "addr", "add", f"{self.address(name)}/24", "dev", "eth0")
+                _ip("-n", ns, "link", "set", "eth0", "up")
+                _ip("-n", ns, "link", "set", "lo", "up")
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def _add(self, ns: str) -> None:
+        _ip("netns", "add", ns)
+        self.created.append(ns)
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Delete every namespace made (their veths and the bridge go with them)."""
+        for ns in reversed(self.created):
+            _ip("netns", "del", ns, check=False)
+        self.created.clear()
+        left = [ns for ns in _ip("netns", "list").stdout.split() if ns.startswith(self.tag + "-")]
+        assert not left, f"namespaces left behind: {left}"
+
+
+# -- the observer ------------------------------------------------------------------------------------
+def observe(args) -> int:
+    import zenoh
+
+    from shared import messages as m
+    from shared.keys import Keys
+    from tests.harness import client_config
+
+    keys = Keys(args.prefix)
+    conf = client_config(args.connect)
+    conf.insert_json5("transport/shared_memory/enabled", "false")
+    detections: list[tuple[int, str]] = []
+    tracked: set[int] = set()
+    end = {"last_seq": None}
+    lock = threading.Lock()
+
+    def on_detections(sample):
+        msg = m.decode(sample.payload.to_bytes(), m.Detections, str(sample.encoding))
+        with lock:
+            detections.append((msg.seq, msg.instance))
+
+    def on_tracks(sample):
+        msg = m.decode(sample.payload.to_bytes(), m.Tracks, str(sample.encoding))
+        with lock:
+            tracked.add(msg.seq)
+
+    def on_status(sample):
+        status = m.decode(sample.payload.to_bytes(), m.Status, str(sample.encoding))
+        if status.state == "end_of_stream" and status.info.get("camera_id") == args.camera:
+            end["last_seq"] = int(status.info["last_seq"])
+
+    want = dict(item.split("=") for item in args.wait)
+    deadline = time.monotonic() + args.timeout
+    with zenoh.open(conf) as session:
+        subs = [session.declare_subscriber(keys.detections(args.camera), on_detections),
+                session.declare_subscriber(keys.tracks(args.camera), on_tracks),
+                session.declare_subscriber(keys.status("camera", "*"), on_status)]
+
+        def live(service: str) -> list[str]:
+            replies = session.liveliness().get(keys.liveliness(service, "*"), timeout=1.0)
+            return [str(r.ok.key_expr) for r in replies if r.ok]
+
+        while any(len(live(svc)) < int(n) for svc, n in want.items()):
+            if time.monotonic() > deadline:
+                raise SystemExit(f"observer: not all of {want} became live")
+            time.sleep(0.2)
+        Path(args.ready).write_text(json.dumps({svc: live(svc) for svc in want}))
+        while end["last_seq"] is None and time.monotonic() < deadline:
+            time.sleep(0.1)
+        settle = time.monotonic() + 10  # the last tracks trail the end of stream
+        while end["last_seq"] is not None and len(tracked) <= end["last_seq"] and time.monotonic() < settle:
+            time.sleep(0.1)
+        stats = {}
+        for reply in session.get(keys.stats("detector", "*"), timeout=2.0):
+            if reply.ok:
+                st = m.decode(reply.ok.payload.to_bytes(), m.Status, str(reply.ok.encoding))
+                stats[st.instance] = st.counters.get("frames_detected", 0)
+        for sub in subs:
+            sub.undeclare()
+    with lock:
+        result = {"last_seq": end["last_seq"], "detections": detections, "tracked": sorted(tracked),
+                  "detector_stats": stats}
+    Path(args.result).write_text(json.dumps(result))
+    return 0
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(prog="python -m tests.deploy.netns")
+    sub = parser.add_subparsers(dest="command", required=True)
+    obs = sub.add_parser("observe", help="record one camera's detections and tracks until its end of stream")
+    obs.add_argument("--connect", required=True)
+    obs.add_argument("--prefix", default="vm")
+    obs.add_argument("--camera", default="cam0")
+    obs.add_argument("--wait", nargs="*", default=[], metavar="SERVICE=N", help="live tokens to wait for")
+    obs.add_argument("--ready", required=True, help="written once they are live")
+    obs.add_argument("--result", required=True)
+    obs.add_argument("--timeout", type=float, default=60.0)
+    return observe(parser.parse_args())
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,90 @@
+"""The services on separate hosts: one network namespace each, joined by a private bridge.
+
+Router, camera, two detector replicas and the tracker with the monitor each get a host of
+their own (10.231.0.x, inside namespaces this test makes and deletes). Every service runs with
+``--no-shm``: processes in different network namespaces still share /dev/shm and could pass
+frames through Zenoh shared memory, which separate machines cannot, so it is turned off to make
+the frames cross TCP as they would between hosts.
+"""
+from __future__ import annotations
+
+import json
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+from tests.deploy.netns import Hosts, require_netns
+from tests.harness import Proc, visionmesh
+
+FRAMES = 120
+HOSTS = ["router", "camera", "det-a", "det-b", "tracking"]  # the tracker and the monitor share one
+VIDEO = "videos/one-by-one-person-detection.mp4"
+
+
+def _wait_for(path: Path, procs: list[Proc], timeout: float) -> None:
+    deadline = time.monotonic() + timeout
+    while not path.exists():
+        dead = [p for p in procs if not p.alive()]
+        assert not dead and time.monotonic() < deadline, "\n".join(
+            f"--- {p.name} (exit {p.popen.returncode})\n{p.log()[-2000:]}" for p in (dead or procs))
+        time.sleep(0.2)
+
+
+def test_lossless_across_hosts_splits_one_camera_between_two_replicas(shared_data: Path, tmp_path: Path):
+    require_netns()
+    procs: list[Proc] = []
+    with Hosts(HOSTS) as hosts:
+        router = f"tcp/{hosts.address('router')}:7447"
+        zenoh_flags = ["--no-multicast-scouting", "--no-shm"]
+
+        def start(host: str, name: str, *args: str, connect: bool = True) -> Proc:
+            argv = visionmesh(*args, *zenoh_flags, *(["-e", router] if connect else []))
+            procs.append(Proc(name, hosts.run_in(host, argv), tmp_path))
+            return procs[-1]
+
+        try:
+            start("router", "router", "router", "-l", router, connect=False)
+            ready, result = tmp_path / "ready.json", tmp_path / "result.json"
+            observer = Proc("observer", hosts.run_in("tracking", [
+                sys.executable, "-m", "tests.deploy.netns", "observe", "--connect", router,
+                "--wait", "detector=2", "tracker=1", "monitor=1",
+                "--ready", str(ready), "--result", str(result), "--timeout", "50"]), tmp_path)
+            procs.append(observer)
+            summary = tmp_path / "summary.json"
+            start("tracking", "tracker", "tracker", "--flow", "lossless")
+            monitor = start("tracking", "monitor", "monitor", "--http", "", "--summary-json", str(summary),
+                            "--exit-at-end")
+            for replica in ("det-a", "det-b"):
+                start(replica, replica, "detector", "--flow", "lossless", "--instance", replica,
+                      "--threads", "1", "--assets", str(shared_data))
+            _wait_for(ready, procs, 45)
+            print("live before the camera starts:", ready.read_text())
+            camera = start("camera", "camera", "camera", "--source", str(shared_data / VIDEO),
+                           "--flow", "lossless", "--max-frames", str(FRAMES), "--no-loop")
+            started = time.monotonic()
+            assert camera.wait(50) == 0, camera.log()[-3000:]  # it exits once nothing is in flight
+            took = time.monotonic() - started
+            assert observer.wait(30) == 0, observer.log()[-3000:]
+            assert monitor.wait(30) == 0, monitor.log()[-3000:]  # it exits once it wrote the summary
+        finally:
+            for proc in reversed(procs):
+                proc.stop()
+
+    seen = json.loads(result.read_text())
+    per_seq = Counter(seq for seq, _ in seen["detections"])
+    per_replica = Counter(instance for _, instance in seen["detections"])
+    cam = json.loads(summary.read_text())["cameras"]["cam0"]
+    print(f"{FRAMES} frames across hosts, camera start to exit {took:.1f} s ({FRAMES / took:.1f} frames/s);"
+          f" detections per replica {dict(per_replica)}; their frames_detected {seen['detector_stats']}")
+    print("monitor summary on the tracking host:",
+          {k: cam[k] for k in ("frames_in", "frames_detected", "frames_tracked", "lost", "unique")})
+    assert seen["last_seq"] == FRAMES - 1
+    assert sorted(per_seq) == list(range(FRAMES)), "some seq was never detected"
+    assert set(per_seq.values()) == {1}, f"detected twice: {[s for s, n in per_seq.items() if n > 1]}"
+    assert seen["detector_stats"] == dict(per_replica), "replica counters disagree with what arrived"
+    assert set(per_replica) == {"det-a", "det-b"}
+    assert min(per_replica.values()) >= FRAMES / 2 / 3, f"one replica did almost nothing: {dict(per_replica)}"
+    untracked = sorted(set(range(FRAMES)) - set(seen["tracked"]))
+    print(f"seqs without tracks: {untracked}")
+    assert cam["frames_in"] == FRAMES and cam["lost"]["frame"] == 0
