@@ -19,7 +19,9 @@ def add_arguments(parser) -> None:
 
 def main(args) -> int:
     s = load(CommonSettings, "router", args)
-    s = msgspec.structs.replace(s, zenoh_mode="router", listen=s.listen or [DEFAULT_LISTEN])
+    # A config file's own listen endpoints win over the default; -l wins over both.
+    listen = s.listen or ([] if s.config else [DEFAULT_LISTEN])
+    s = msgspec.structs.replace(s, zenoh_mode="router", listen=listen)
     with open_session(s) as session:
         svc = Service(session, "router", s)
         svc.install_signal_handlers()

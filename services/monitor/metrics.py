@@ -33,7 +33,7 @@ class Metrics:
     def stage(self, camera: str, stage: str, latency_s: float, gap: int) -> None:
         self.frames.labels(camera, stage).inc()
         self.latency.labels(camera, stage).observe(max(latency_s, 0.0))
-        if gap > 0:
+        if gap > 0:  # a late arrival can close a gap; a counter only goes up
             self.dropped.labels(camera, stage).inc(gap)
 
     def exposition(self) -> bytes:

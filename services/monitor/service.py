@@ -60,6 +60,7 @@ class Monitor:
         self.events: deque[m.TrackEvent] = deque(maxlen=s.recent_events)
         self.frames: dict[str, deque] = {}
         self.jpeg: dict[str, bytes] = {}
+        self._undrawable: dict[str, object] = {}
         self.inbox: queue.SimpleQueue = queue.SimpleQueue()
         self.log = EventsLog(s.events_log, int(s.events_log_max_mb * 1024 * 1024)) if s.events_log else None
         self.end_seen_ns: dict[str, int] = {}
@@ -244,10 +245,14 @@ class Monitor:
             for s_, smp in entries:
                 if s_ == tracks.seq:
                     seq, sample = s_, smp
+        if self._undrawable.get(camera_id) is sample:
+            return  # a bad frame is counted and logged once, not once per view period
+        self._undrawable[camera_id] = sample
         frame = self.svc.decode(sample, m.Frame)
         if frame is None:
             return
         image = frame_image(frame)
+        del self._undrawable[camera_id]
         lat = snap.get("latency_ms", {}).get("tracks", {})
         overlay = (f"{camera_id} #{seq}  {snap.get('stages', {}).get('frame', {}).get('fps', 0):.1f} fps"
                    f"  e2e p50 {lat.get('p50', 0):.0f} ms  tracks {snap.get('active_tracks', 0)}")

@@ -44,40 +44,59 @@ class SlidingWindow:
             "mean": float(values.mean())}
 
 
-@dataclass
 class SeqCounter:
-    """Distinct seqs seen and the gaps between them (frames this stage never saw)."""
+    """Distinct seqs seen and the gaps between them (frames this stage never saw).
 
-    count: int = 0
-    duplicates: int = 0
-    first: int | None = None
-    last: int | None = None
-    gaps: int = 0
-    out_of_order: int = 0
-    stream: str = ""
-    restarts: int = 0
+    Several detector replicas deliver out of order, so a seq below the highest one is still new
+    unless it was seen already (within a bounded memory of recent seqs). A new camera run
+    (``stream``) starts its seqs again: its gaps are counted on their own.
+    """
+
+    MEMORY = 4096
+
+    def __init__(self):
+        self.count = 0
+        self.duplicates = 0
+        self.out_of_order = 0
+        self.restarts = 0
+        self.stream = ""
+        self.first: int | None = None
+        self.last: int | None = None
+        self._closed_gaps = 0
+        self._segment = 0
+        self._recent: set[int] = set()
+        self._order: deque[int] = deque()
 
     def add(self, seq: int, stream: str = "") -> bool:
-        """False for a repeat of the last seq or an older one (counted, not a new frame).
-        A new camera run (``stream``) starts its seqs again: no gap, no repeat."""
+        """False for a seq seen already, or older than the memory (counted, not a new frame)."""
         if stream != self.stream:
             if self.stream:
                 self.restarts += 1
-                self.last = None
+                self._closed_gaps = self.gaps
+                self.first = self.last = None
+                self._segment = 0
+                self._recent.clear()
+                self._order.clear()
             self.stream = stream
-        if self.last is not None and seq <= self.last:
-            if seq == self.last:
-                self.duplicates += 1
-            else:
-                self.out_of_order += 1
+        if seq in self._recent or (self.last is not None and seq < self.last - self.MEMORY):
+            self.duplicates += 1
             return False
-        if self.last is not None:
-            self.gaps += seq - self.last - 1
-        else:
-            self.first = seq
-        self.last = seq
+        if self.last is not None and seq < self.last:
+            self.out_of_order += 1
+        self._recent.add(seq)
+        self._order.append(seq)
+        if len(self._order) > self.MEMORY:
+            self._recent.discard(self._order.popleft())
+        self.first = seq if self.first is None else min(self.first, seq)
+        self.last = seq if self.last is None else max(self.last, seq)
         self.count += 1
+        self._segment += 1
         return True
+
+    @property
+    def gaps(self) -> int:
+        open_gaps = 0 if self.last is None else self.last - self.first + 1 - self._segment
+        return self._closed_gaps + open_gaps
 
 
 @dataclass

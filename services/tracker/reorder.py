@@ -41,25 +41,38 @@ class Reorderer:
         self._buffer[seq] = (now, item)
         last = self._sources.get(source, (-1, 0.0))[0]
         self._sources[source] = (max(last, seq), now)
-        if self.next_seq is None:
-            self.next_seq = seq
         return self.pop_ready(now)
 
-    def _gap_is_dead(self, now: float) -> bool:
+    def _start(self, now: float) -> bool:
+        """Choose the first seq. A camera run starts at 0, but we may join a run late, and with
+        several replicas the first message to arrive need not be the lowest: wait for seq 0
+        until the window says otherwise, then start from the lowest seen."""
+        lowest = min(self._buffer)
+        waited = now - min(t for t, _ in self._buffer.values())
+        if 0 in self._buffer:
+            self.next_seq = 0
+        elif self._gap_is_dead(now, lowest - 1) or waited >= self.max_delay_s:
+            self.next_seq = lowest
+        return self.next_seq is not None
+
+    def _gap_is_dead(self, now: float, seq: int) -> bool:
+        """True when every replica heard from lately is past ``seq``: in live flow it will not come."""
         if self.wait_for_gaps:
             return False
         recent = [s for s, t in self._sources.values() if now - t <= self.source_ttl_s]
-        return bool(recent) and min(recent) > self.next_seq
+        return bool(recent) and min(recent) > seq
 
     def pop_ready(self, now: float) -> list:
         ready = []
+        if self.next_seq is None and (not self._buffer or not self._start(now)):
+            return ready
         while self._buffer:
             if self.next_seq in self._buffer:
                 ready.append(self._buffer.pop(self.next_seq)[1])
                 self.next_seq += 1
                 continue
             oldest = min(t for t, _ in self._buffer.values())
-            if (self._gap_is_dead(now) or len(self._buffer) > self.max_count
+            if (self._gap_is_dead(now, self.next_seq) or len(self._buffer) > self.max_count
                     or now - oldest >= self.max_delay_s):
                 first = min(self._buffer)
                 self.stats.gaps += first - self.next_seq

@@ -50,3 +50,18 @@ def test_count_bound_and_duplicates():
     r.push(7, 7, 0, "a")
     assert r.stats.duplicates == 1
     assert r.flush() == [7] and r.pending() == 0
+
+
+def test_lossless_start_waits_for_seq_zero_from_the_slower_replica():
+    r = Reorderer(max_delay_s=1.0, wait_for_gaps=True)
+    assert r.push(1, 1, 0.0, "b") == []
+    assert r.push(0, 0, 0.1, "a") == [0, 1]
+    assert r.stats.late == 0 and r.stats.gaps == 0
+
+
+def test_joining_a_run_late_starts_from_the_lowest_seq():
+    live = Reorderer(max_delay_s=1.0)
+    assert live.push(500, 500, 0.0, "a") == [500]  # one in-order replica: nothing lower will come
+    lossless = Reorderer(max_delay_s=1.0, wait_for_gaps=True)
+    assert lossless.push(500, 500, 0.0, "a") == []
+    assert lossless.pop_ready(1.0) == [500] and lossless.stats.gaps == 0
