@@ -20,14 +20,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def table(rows: list[Row]) -> str:
-    head = f"{'bench':<10}{'metric':<36}{'ours':>11}{'anchor':>11}  {'ratio':>7}  {'target':<12}{'met':<5}anchor is"
+    head = f"{'bench':<10}{'metric':<36}{'ours':>11}{'anchor':>11}  {'ratio':>7}  {'target':<16}{'met':<5}anchor is"
     lines = [head, "-" * len(head)]
     for r in rows:
         anchor = "" if r.anchor is None else f"{r.anchor:>11.4g}"
         ratio = "" if r.ratio is None else f"{r.ratio:.3f}"
         met = {True: "yes", False: "NO", None: ""}[r.met]
         lines.append(f"{r.bench:<10}{(r.metric + (' ' + r.unit if r.unit else '')):<36}{r.ours:>11.4g}"
-                     f"{anchor:>11}  {ratio:>7}  {r.target:<12}{met:<5}{r.anchor_name}")
+                     f"{anchor:>11}  {ratio:>7}  {r.target:<16}{met:<5}{r.anchor_name}")
         if r.note:
             lines.append(f"{'':<10}  {r.note}")
     return "\n".join(lines)

@@ -7,7 +7,8 @@ Peers run with their documented defaults and frame_rate set from seqinfo.ini
 (TUD: 30, the harness default). BoT-SORT runs without CMC: there are no images.
 Update rates time only the update() calls, repeated interleaved; median reported.
 
-    python bench/tracker_compare.py [--reps 5] [--per-seq] [--only ours]
+    python -m bench.tracker [--reps 5] [--per-seq] [--only ours]   (the detailed table)
+    python -m bench --only tracker                                   (rows of the suite)
 """
 from __future__ import annotations
 
@@ -16,15 +17,14 @@ import statistics
 import sys
 import time
 import warnings
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from services.tracker import mot  # noqa: E402
-from services.tracker.byte_tracker import ByteTracker, TrackerConfig  # noqa: E402
+from bench.common import Row, assets_dir
+from services.tracker import mot
+from services.tracker.byte_tracker import ByteTracker, TrackerConfig
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "mot"
+DATA = assets_dir() / "mot"
 SEQS = [("MOT17-02", True), ("MOT17-04", True), ("MOT17-05", True), ("TUD-Campus", False)]
 
 
@@ -109,20 +109,15 @@ def run_once(make, seq, inputs):
     return rows, spent
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--reps", type=int, default=5)
-    ap.add_argument("--per-seq", action="store_true")
-    ap.add_argument("--only", nargs="*", default=list(PEERS))
-    args = ap.parse_args(argv)
+def measure(reps: int, names: list[str]):
+    """Scores (first rep) and interleaved update rates of each tracker over all sequences."""
     seqs = load()
-    names = [n for n in PEERS if n in args.only]
     inputs = {(n, s[0]): _inputs(s[1], s[3], PEERS[n](s[2])[1]) for n in names for s in seqs}
     n_frames = sum(len(s[3]) for s in seqs)
     results, rates = {}, {n: [] for n in names}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        for rep in range(args.reps):  # interleaved: each rep runs every tracker once
+        for rep in range(reps):  # interleaved: each rep runs every tracker once
             for n in names:
                 total = 0.0
                 for s in seqs:
@@ -131,13 +126,49 @@ def main(argv=None) -> int:
                     if rep == 0:
                         results[(n, s[0])] = mot.evaluate(s[4], rows, s[3])
                 rates[n].append(n_frames / total)
+    combined = {n: mot.combine([results[(n, s[0])] for s in seqs]).metrics for n in names}
+    return seqs, results, combined, rates, n_frames
+
+
+def run(quick: bool = False) -> list[Row]:
+    names = list(PEERS)
+    seqs, _, combined, rates, n_frames = measure(2 if quick else 5, names)
+    med = {n: statistics.median(rates[n]) for n in names}
+    peers = [n for n in names if n != "ours"]
+    note = (f"{', '.join(s[0] for s in seqs)} (MOT17 half-val), {n_frames} frames, TrackEval; "
+            "peers: supervision 0.30.9 ByteTrack, trackers ByteTrack/OC-SORT/BoT-SORT")
+    rows = []
+    for metric in ("MOTA", "IDF1", "HOTA"):
+        best = max(peers, key=lambda n: getattr(combined[n], metric))
+        ours, theirs = 100 * getattr(combined["ours"], metric), 100 * getattr(combined[best], metric)
+        rows.append(Row("tracker", f"{metric} vs best peer", ours, theirs, best, "%",
+                        target="> every peer", met=ours > theirs, note=note if metric == "MOTA" else "",
+                        samples={n: round(100 * getattr(combined[n], metric), 2) for n in names}))
+    fewest = min(peers, key=lambda n: combined[n].IDSW)
+    rows.append(Row("tracker", "ID switches vs fewest of a peer", combined["ours"].IDSW, combined[fewest].IDSW,
+                    fewest, "", samples={n: combined[n].IDSW for n in names}))
+    fastest = max(peers, key=med.get)
+    rows.append(Row("tracker", "update rate vs fastest peer", med["ours"], med[fastest], fastest, "frames/s",
+                    target=">= 2x", met=med["ours"] >= 2 * med[fastest],
+                    samples={n: [round(v) for v in rates[n]] for n in names}))
+    return rows
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--reps", type=int, default=5)
+    ap.add_argument("--per-seq", action="store_true")
+    ap.add_argument("--only", nargs="*", default=list(PEERS))
+    args = ap.parse_args(argv)
+    names = [n for n in PEERS if n in args.only]
+    seqs, results, combined, rates, n_frames = measure(args.reps, names)
     print(f"{len(seqs)} sequences ({', '.join(s[0] for s in seqs)}), {n_frames} frames, "
           f"{args.reps} interleaved reps, median update rate")
     head = f"{'tracker':<20}{'MOTA':>7}{'IDF1':>7}{'HOTA':>7}{'IDSW':>6}{'FP':>7}{'FN':>7}{'frames/s':>10}"
     print(head)
     med = {n: statistics.median(rates[n]) for n in names}
     for n in names:
-        m = mot.combine([results[(n, s[0])] for s in seqs]).metrics
+        m = combined[n]
         print(f"{n:<20}{100*m.MOTA:7.2f}{100*m.IDF1:7.2f}{100*m.HOTA:7.2f}{m.IDSW:6d}"
               f"{m.FP:7d}{m.FN:7d}{med[n]:10,.0f}")
         if args.per_seq:
