@@ -161,7 +161,11 @@ class DetectorService:
                         self.credit_pubs[frame.camera_id] = self.svc.publisher(
                             self.svc.keys.credit(frame.camera_id), m.Credit, express=True)
                     giver.on_frame(frame.stream)
-            self._process(frame)
+            try:
+                self._process(frame)
+            except Exception as exc:  # a frame that breaks the model must not stop the service
+                self.svc.counters["handler_errors"] += 1
+                self.svc.warn.warning("process", f"frame {frame.camera_id}/{frame.seq} failed: {exc!r}")
             if self.lossless:
                 with self.givers_lock:
                     self.givers[frame.camera_id].on_done(frame.seq)

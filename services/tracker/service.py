@@ -114,8 +114,8 @@ class TrackerService:
                         encoding=zenoh.Encoding(m.TrackEvent.wire_encoding()))
 
     def reset_unique(self) -> None:
-        for state in self.cameras.values():
-            state.events.reset()
+        """From the stats queryable's thread: the worker does it, between two frames."""
+        self.inbox.put(("reset", None))
 
     # -- the worker ------------------------------------------------------------------------------
     def run(self) -> int:
@@ -127,23 +127,11 @@ class TrackerService:
             except queue.Empty:
                 kind, sample = None, None
             now = time.monotonic()
-            if kind == "det":
-                msg = self.svc.decode(sample, m.Detections)
-                if msg is not None:
-                    state = self._camera(msg.camera_id)
-                    state.last_activity = now
-                    if msg.stream != state.stream:
-                        self._new_stream(state, msg.stream, now)
-                    for ready in state.reorder.push(msg.seq, msg, now, msg.instance):
-                        self._apply(state, ready)
-                        window_n += 1
-            elif kind == "status":
-                self._on_camera_status(sample)
-            for camera_id, state in self.cameras.items():
-                for ready in state.reorder.pop_ready(now):
-                    self._apply(state, ready)
-                    window_n += 1
-                self._maybe_end(camera_id, state, now)
+            try:
+                window_n += self._handle(kind, sample, now)
+            except Exception as exc:  # one bad message must not take the tracker down
+                self.svc.counters["handler_errors"] += 1
+                self.svc.warn.warning("handler", f"cannot handle {kind}: {exc!r}")
             if now - window_t >= 1.0:
                 self.svc.gauges["fps"] = window_n / (now - window_t)
                 window_t, window_n = now, 0
@@ -151,6 +139,34 @@ class TrackerService:
         for camera_id, state in self.cameras.items():
             self._flush(camera_id, state)
         return 0
+
+    def _handle(self, kind: str | None, sample, now: float) -> int:
+        """One inbox item, then whatever the reorder windows release; returns frames applied."""
+        applied = 0
+        if kind == "det":
+            msg = self.svc.decode(sample, m.Detections)
+            if msg is not None:
+                state = self._camera(msg.camera_id)
+                state.last_activity = now
+                if msg.stream != state.stream:
+                    self._new_stream(state, msg.stream, now)
+                for ready in state.reorder.push(msg.seq, msg, now, msg.instance):
+                    self._apply(state, ready)
+                    applied += 1
+        elif kind == "status":
+            self._on_camera_status(sample)
+        elif kind == "reset":
+            for state in self.cameras.values():
+                state.events.reset()
+            for key in [k for k in self.svc.counters if k.startswith("unique.")]:
+                del self.svc.counters[key]
+            self._update_stats()
+        for camera_id, state in self.cameras.items():
+            for ready in state.reorder.pop_ready(now):
+                self._apply(state, ready)
+                applied += 1
+            self._maybe_end(camera_id, state, now)
+        return applied
 
     def _new_stream(self, state: CameraState, stream: str, now: float) -> None:
         """The camera restarted: its seqs start again, so ordering starts again too. What is

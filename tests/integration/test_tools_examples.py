@@ -119,3 +119,24 @@ def test_examples_print_count_backfill_and_save(pipeline, tmp_path):
     assert saved.returncode == 0, saved.stderr
     images = sorted((tmp_path / "ann").glob("cam0_*.ppm"))
     assert len(images) == 2 and images[0].read_bytes().startswith(b"P6 768 432 255\n")
+
+
+def test_events_carry_thumbnails_and_unique_counts_reset(pipeline):
+    import msgspec
+    import zenoh
+
+    replies = [r.ok for r in pipeline.session.get("vm/cam0/events/history", timeout=3,
+                                                  consolidation=zenoh.ConsolidationMode.NONE) if r.ok]
+    events = [msgspec.msgpack.decode(r.payload.to_bytes()) for r in replies]
+    assert events and all(e["thumbnail_jpeg"][:2] == b"\xff\xd8" for e in events)
+    deadline = time.monotonic() + 5  # the counts are refreshed once a second
+    while (before := pipeline.stats("tracker", "*").counters).get("unique.cam0.person", 0) < 1:
+        assert time.monotonic() < deadline, before
+        time.sleep(0.2)
+    list(pipeline.session.get("vm/svc/tracker/*/stats?reset", timeout=3))
+    time.sleep(1.5)
+    after = pipeline.stats("tracker", "*")
+    # Counting starts again: only the people in view now count, as they are seen again.
+    assert after.counters.get("unique.cam0.person", 0) <= max(1, int(after.gauges["active_tracks"]))
+    print(f"unique persons before reset {before.get('unique.cam0.person')}, after"
+          f" {after.counters.get('unique.cam0.person', 0)}; {len(events)} events with thumbnails")
