@@ -63,6 +63,20 @@ def available(service: str) -> bool:
     return importlib.util.find_spec(MODULES[service]) is not None
 
 
+def preflight(s: UpSettings, wanted: list[str], source: str) -> None:
+    """A bad source or model stops ``up`` here, in one line with exit code 2. A child that
+    exits 2 would be restarted instead, and the camera forever: it starts after the others."""
+    if "camera" in wanted:
+        from services.camera.sources import open_source
+        open_source(source).close()
+    if "detector" in wanted and s.model:
+        from services.detector.model import ModelError, load_model
+        try:
+            load_model(s.model)
+        except ModelError as exc:
+            raise UsageError(str(exc)) from None
+
+
 def plan(s: UpSettings) -> tuple[list[Child], int, dict[str, int]]:
     """The children of this run and their command lines."""
     wanted = [name for name in MODULES if name in s.services and available(name)]
@@ -70,6 +84,7 @@ def plan(s: UpSettings) -> tuple[list[Child], int, dict[str, int]]:
     if unknown:
         raise UsageError(f"unknown service {sorted(unknown)[0]!r} (choose from {', '.join(MODULES)})")
     source = str(assets.resolve("demo_video", s.assets or None)) if s.source == "demo" else s.source
+    preflight(s, wanted, source)
     instances = []
     for name in wanted:
         instances += [f"detector-{i}" for i in range(s.replicas)] if name == "detector" else [
@@ -109,7 +124,8 @@ def _service_flags(service: str, s: UpSettings, source: str) -> list[str]:
     elif service == "tracker":
         flags += shlex.split(s.tracker_args)
     elif service == "monitor":
-        flags += ["--http", s.http]
+        # up prints its own status line; the monitor's table would interleave with it.
+        flags += ["--http", s.http, "--no-dashboard", "--stats-log-s", "0"]
         flags += ["--summary-json", s.summary_json] if s.summary_json else []
         flags += ["--events-log", s.events_log] if s.events_log else []
         flags += ["--exit-at-end"] if not s.loop else []

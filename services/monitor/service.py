@@ -38,6 +38,7 @@ class MonitorSettings(CommonSettings, kw_only=True, forbid_unknown_fields=True):
     exit_at_end: doc(bool, "exit once every finite camera's run is summarised") = False
     end_timeout_s: doc(float, "after end of stream, wait this long at most for the last tracks", gt=0) = 30.0
     dashboard: doc(bool | None, "terminal dashboard (default: on a TTY; else periodic log lines)") = None
+    stats_log_s: doc(float, "period of the stats log lines when there is no dashboard (0: none)", ge=0) = 5.0
 
 
 def parse_http(address: str) -> tuple[str, int]:
@@ -267,7 +268,8 @@ class Monitor:
         dashboard = self.s.dashboard if self.s.dashboard is not None else sys.stdout.isatty()
         last_print = 0.0
         while not self.svc.stop_event.wait(0.2):
-            if time.monotonic() - last_print >= (1.0 if dashboard else 5.0):
+            period = 1.0 if dashboard else self.s.stats_log_s
+            if period and time.monotonic() - last_print >= period:
                 last_print = time.monotonic()
                 self._print(dashboard)
             if self._finite_runs_done():
