@@ -65,6 +65,9 @@ def build_config(s: CommonSettings) -> zenoh.Config:
     tls = _tls_config(s)
     if tls:
         insert("transport/link/tls", tls)
+        if not s.listen and not s.config:
+            # Zenoh's default peer listener is plain tcp/[::]:0: links through it skip TLS.
+            insert("listen/endpoints", [])
     for entry in s.cfg:
         key, sep, value = entry.partition(":")
         if not sep or not key:

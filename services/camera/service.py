@@ -13,7 +13,7 @@ import numpy as np
 import zenoh
 
 from services.camera.sources import (EndOfStream, SourceError, VideoSource, backoff_delays,
-                                     open_source, sleep_until)
+                                     open_source, redact, sleep_until)
 from shared import assets, keys, messages as m
 from shared.credits import CreditLedger
 from shared.service import Service
@@ -74,7 +74,7 @@ class Camera:
         self.size = tuple(int(v) for v in s.resize.lower().split("x")) if s.resize else None
         self.encoding = zenoh.Encoding(m.Frame.wire_encoding())
         self.pub = self.svc.publisher(self.svc.keys.frame(s.camera_id), m.Frame, lossless=self.lossless)
-        self.svc.info.update(camera_id=s.camera_id, source=s.source, flow=s.flow, stream=self.stream)
+        self.svc.info.update(camera_id=s.camera_id, source=redact(s.source), flow=s.flow, stream=self.stream)
         self.cond = threading.Condition()
         self.ledger = CreditLedger(self.stream, s.credit_timeout_s)
         self.resend: deque[m.Frame] = deque()

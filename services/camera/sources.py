@@ -8,6 +8,7 @@ service can count them, reconnect, or report them.
 from __future__ import annotations
 
 import os
+import re
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,6 +20,15 @@ from shared.settings import UsageError
 
 IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm"}
 STREAM_SCHEMES = ("rtsp://", "rtsps://", "http://", "https://", "rtmp://", "udp://", "tcp://")
+# FFmpeg's own complaints ("moov atom not found") would precede our one-line errors on stderr;
+# only fatal ones stay. Read when the first capture opens; set the variable to see more.
+os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "8")
+
+
+def redact(spec: str) -> str:
+    """``spec`` with a URL's password masked (rtsp://user:***@host/...): it goes into logs,
+    errors and the Status heartbeat, which anyone on the Zenoh network can read."""
+    return re.sub(r"^([a-z][a-z0-9+.-]*://[^/@:]*):[^/@]*@", r"\1:***@", spec, flags=re.IGNORECASE)
 
 
 class SourceError(RuntimeError):
@@ -81,6 +91,7 @@ class VideoSource(Source):
 
     def __init__(self, spec: str, kind: str):
         self.spec = spec
+        self.shown = redact(spec)
         self.kind = kind
         self.cap = self._open()
         fps = self.cap.get(cv2.CAP_PROP_FPS) or 0.0
@@ -97,7 +108,7 @@ class VideoSource(Source):
         cap = cv2.VideoCapture(target, cv2.CAP_ANY, params)
         if not cap.isOpened():
             cap.release()
-            raise SourceError(f"cannot open {self.kind} {self.spec}")
+            raise SourceError(f"cannot open {self.kind} {self.shown}")
         return cap
 
     def reopen(self) -> None:
@@ -115,9 +126,9 @@ class VideoSource(Source):
             if self.kind == "file" and (self.info.frame_count is None or self.position >= self.info.frame_count):
                 raise EndOfStream
             if self.kind == "file":
-                raise SourceError(f"{self.spec}: cannot decode frame {self.position} of "
+                raise SourceError(f"{self.shown}: cannot decode frame {self.position} of "
                                   f"{self.info.frame_count} (truncated or corrupt file?)")
-            raise SourceError(f"{self.kind} {self.spec}: read failed")
+            raise SourceError(f"{self.kind} {self.shown}: read failed")
         self.position += 1
         return img
 

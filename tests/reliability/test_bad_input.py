@@ -1,0 +1,126 @@
+"""Bad flags, files and settings: the real ``visionmesh`` command exits 2 with one line naming
+the problem, and no traceback."""
+from __future__ import annotations
+
+import ctypes
+import os
+import socket
+import subprocess
+from pathlib import Path
+
+import onnx
+import pytest
+from onnx import TensorProto, helper
+
+from tests.harness import REPO, free_port, visionmesh
+
+PR_CAPBSET_DROP = 24
+CAP_DAC_OVERRIDE, CAP_DAC_READ_SEARCH = 1, 2
+
+
+def _unsupported_model(path: Path) -> None:
+    """A valid ONNX graph whose output is [1, 7, 100]: no detector family has that layout."""
+    shape = helper.make_tensor("shape", TensorProto.INT64, [3], [1, 7, 100])
+    graph = helper.make_graph(
+        [helper.make_node("ConstantOfShape", ["shape"], ["out"])], "not_a_detector",
+        [helper.make_tensor_value_info("images", TensorProto.FLOAT, [1, 3, 64, 64])],
+        [helper.make_tensor_value_info("out", TensorProto.FLOAT, [1, 7, 100])], initializer=[shape])
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 13)])
+    onnx.checker.check_model(model)
+    onnx.save(model, path)
+
+
+@pytest.fixture(scope="module")
+def inputs(tmp_path_factory, shared_data):
+    """The values the cases' {placeholders} name: bad files in a temp folder, a held port."""
+    tmp = tmp_path_factory.mktemp("bad_input")
+    real = (shared_data / "models" / "yolox_nano.onnx").read_bytes()
+    (tmp / "truncated.onnx").write_bytes(real[: len(real) // 3])
+    (tmp / "text.onnx").write_text("this is not a model\n")
+    _unsupported_model(tmp / "outputs.onnx")
+    (tmp / "broken.mp4").write_bytes(b"\x00\x00\x00\x18ftypmp42" + bytes(range(256)) * 16)
+    (tmp / "empty").mkdir()
+    (tmp / "a_file").write_text("a file, so nothing can be below it\n")
+    locked = tmp / "locked"
+    locked.mkdir()
+    (locked / "0001.jpg").write_bytes((shared_data / "images" / "000000000139.jpg").read_bytes())
+    locked.chmod(0)
+    (tmp / "malformed.toml").write_text("fps = [1,\n")
+    (tmp / "unknown.toml").write_text("[camera]\nframerate = 5\n")
+    with socket.socket() as held:
+        held.bind(("127.0.0.1", 0))
+        held.listen()
+        yield {"tmp": str(tmp), "shared_data": str(shared_data), "held_port": held.getsockname()[1],
+               "closed_port": free_port(),
+               "model": str(shared_data / "models" / "yolox_nano.onnx"),
+               "video": str(shared_data / "videos" / "one-by-one-person-detection.mp4")}
+    locked.chmod(0o700)
+
+
+def _as_unprivileged_root() -> None:
+    """Root reads any file whatever its mode, through CAP_DAC_*; drop those so the child meets
+    the folder's permissions like any user (CI runs as root)."""
+    libc = ctypes.CDLL(None, use_errno=True)
+    for cap in (CAP_DAC_OVERRIDE, CAP_DAC_READ_SEARCH):
+        if libc.prctl(PR_CAPBSET_DROP, cap, 0, 0, 0) != 0:
+            raise OSError(ctypes.get_errno(), "prctl(PR_CAPBSET_DROP)")
+
+
+CAM = ("camera", "--no-multicast-scouting")
+DET = ("detector", "--no-multicast-scouting")
+
+# (id, argv after `visionmesh`, what the one line must contain); {name}: from `inputs`.
+CASES = [
+    ("missing model", (*DET, "--model", "{tmp}/missing.onnx"), "model not found: {tmp}/missing.onnx"),
+    ("truncated model", (*DET, "--model", "{tmp}/truncated.onnx"), "corrupt ONNX model: {tmp}/truncated.onnx ("),
+    ("not ONNX", (*DET, "--model", "{tmp}/text.onnx"), "not an ONNX model: {tmp}/text.onnx"),
+    ("unsupported outputs", (*DET, "--model", "{tmp}/outputs.onnx"),
+     "unsupported model: output [1, 7, 100]; expected "),
+    ("unknown class", (*DET, "--model", "{model}", "--classes", "person,unicorn"),
+     "unknown class name 'unicorn' (known: person, "),
+    ("missing video", (*CAM, "--source", "{tmp}/missing.mp4"), "source not found: {tmp}/missing.mp4"),
+    ("path below a file", (*CAM, "--source", "{tmp}/a_file/video.mp4"), "source not found: {tmp}/a_file/video.mp4"),
+    ("corrupt video", (*CAM, "--source", "{tmp}/broken.mp4"),
+     "cannot open video {tmp}/broken.mp4: not a video OpenCV can decode"),
+    ("stream with a password", (*CAM, "--source", "rtsp://user:secret@127.0.0.1:{closed_port}/live"),
+     "cannot open stream rtsp://user:***@127.0.0.1:{closed_port}/live"),
+    ("unreadable folder", (*CAM, "--source", "{tmp}/locked"), "image folder {tmp}/locked is not readable"),
+    ("empty folder", (*CAM, "--source", "{tmp}/empty"), "image folder {tmp}/empty has no images"),
+    ("negative fps", (*CAM, "--source", "synthetic", "--fps", "-1"), "invalid setting fps: -1 must be > 0"),
+    ("zero fps, live", (*CAM, "--source", "synthetic", "--fps", "0"),
+     "invalid setting fps: 0 (as fast as possible) needs --flow lossless"),
+    ("bad endpoint", (*CAM, "--source", "synthetic", "-e", "tcp/nohost"), "bad endpoint 'tcp/nohost': expected "),
+    ("port in use", (*CAM, "--source", "synthetic", "-l", "tcp/127.0.0.1:{held_port}"),
+     "cannot open Zenoh session: address already in use: tcp/127.0.0.1:{held_port}"),
+    ("malformed TOML", (*CAM, "--settings", "{tmp}/malformed.toml"), "malformed TOML in {tmp}/malformed.toml: "),
+    ("unknown TOML setting", (*CAM, "--settings", "{tmp}/unknown.toml"), "invalid setting: unknown setting framerate"),
+    ("out of range", (*CAM, "--jpeg-quality", "101"), "invalid setting: jpeg_quality: Expected `int` <= 100"),
+    ("half a TLS pair", (*CAM, "--source", "synthetic", "--tls-cert", "{tmp}/a_file"),
+     "TLS needs both --tls-cert and --tls-key"),
+    ("up, missing model", ("up", "--model", "{tmp}/missing.onnx", "--assets", "{shared_data}", "--source",
+                           "{video}", "--http", "", "--quiet"), "model not found: {tmp}/missing.onnx"),
+    ("up, missing source", ("up", "--source", "{tmp}/missing.mp4", "--assets", "{shared_data}",
+                            "--http", "", "--quiet"), "source not found: {tmp}/missing.mp4"),
+    ("unknown command", ("bogus",), "unknown command 'bogus' (choose from up, camera, "),
+]
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c[0] for c in CASES])
+def test_bad_input_is_one_line_and_exit_2(case, inputs):
+    name, args, expected = case
+    argv = visionmesh(*(a.format(**inputs) for a in args))
+    as_root = name == "unreadable folder" and os.geteuid() == 0
+    try:
+        result = subprocess.run(argv, capture_output=True, text=True, timeout=60, cwd=REPO,
+                                preexec_fn=_as_unprivileged_root if as_root else None)
+    except subprocess.SubprocessError as exc:
+        if not as_root or "preexec_fn" not in str(exc):
+            raise
+        pytest.skip("root without CAP_SETPCAP: no folder can be unreadable to the child")
+    lines = result.stderr.strip().splitlines()
+    print(f"{name}: {lines}")
+    assert result.returncode == 2, (result.returncode, result.stderr[-2000:])
+    assert len(lines) == 1 and "Traceback" not in result.stderr, result.stderr[-2000:]
+    assert "secret" not in result.stderr, "a password reached the error message"
+    assert lines[0].startswith(f"visionmesh {args[0]}: error: "), lines[0]
+    assert expected.format(**inputs) in lines[0], lines[0]
