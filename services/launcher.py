@@ -195,7 +195,11 @@ def main(args) -> int:
         camera_done_at = None
         try:
             while not stop.wait(0.1):
-                for child in sup.poll():
+                finished = sup.poll()
+                if any(c.exit_code == 2 for c in finished):
+                    code = 2  # the child said why, in one line
+                    break
+                for child in finished:
                     if child.name == s.camera_id:
                         camera_done_at = time.monotonic()
                 monitor = sup.children.get("monitor")

@@ -85,6 +85,11 @@ class Supervisor:
                 child.next_start = 0.0
                 finished.append(child)
                 continue
+            if code == 2:  # a usage error: it would fail the same way again
+                log.error("%s exited with a usage error; not restarting it", child.name)
+                child.next_start = 0.0
+                finished.append(child)
+                continue
             # A child that ran a while earns a fresh backoff; a crash loop waits longer each time.
             if now - child.started_at > 30:
                 child.backoff_s = 0.5

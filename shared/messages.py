@@ -117,7 +117,7 @@ class Detections(Message, kw_only=True):
     inference_ms: D(float, "onnxruntime run time.")
     postprocess_ms: D(float, "Decoding and NMS time.")
     publish_ns: D(NonNegInt, "When the detector published it.")
-    detections: list[Detection]
+    detections: Annotated[list[Detection], Meta(max_length=10_000)]
 
 
 TrackState = Literal["tracked", "lost"]
@@ -146,7 +146,7 @@ class Tracks(Message, kw_only=True):
     detections_publish_ns: D(NonNegInt, '``Detections.publish_ns`` of the input, for per-stage latency.')
     tracking_ms: float
     publish_ns: NonNegInt
-    tracks: list[Track]
+    tracks: Annotated[list[Track], Meta(max_length=10_000)]
 
 
 EventKind = Literal["new", "update", "end"]

@@ -107,7 +107,7 @@ def add_flags(parser: argparse.ArgumentParser, cls, skip: tuple[str, ...] = ()) 
         help_text = f"{desc} (default: {default!r}; env {ENV_PREFIX}{field.name.upper()})"
         help_text = help_text.replace("%", "%%")
         kwargs: dict[str, Any] = {"dest": field.name, "default": None, "help": help_text}
-        if tp is bool:
+        if tp is bool or set(get_args(tp)) == {bool, type(None)}:
             parser.add_argument(*names, action=argparse.BooleanOptionalAction, **kwargs)
         elif _is_list(tp):
             parser.add_argument(*names, action="append", metavar="VALUE", **kwargs)

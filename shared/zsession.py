@@ -109,4 +109,6 @@ def _first_line(exc: Exception) -> str:
     if "address already in use" in text.lower():
         match = re.search(r"bound to (\S+?):? \[", text)
         return f"address already in use: {match.group(1) if match else text[:120]}"
-    return text.splitlines()[0][:200] if text else type(exc).__name__
+    # zenoh appends the Rust source location of the error: noise for a user.
+    line = re.sub(r" at /\S+?\.rs:\d+\.?", "", text.splitlines()[0]) if text else type(exc).__name__
+    return line[:200]
