@@ -168,7 +168,7 @@ def test_corrupt_video_is_a_clear_error(tmp_path, shared_data, mesh):
     data = (shared_data / VIDEO).read_bytes()
     truncated = tmp_path / "truncated.mp4"
     truncated.write_bytes(data[: len(data) // 3])
-    cam = mesh.start("camera", "camera", "--source", str(truncated), "--no-loop")
+    cam = mesh.start("camera", "camera", "--source", str(truncated), "--no-loop", "--fps", "500")
     code = cam.wait(60)
     out = cam.log()
     print(f"truncated video: exit {code}; {out.strip().splitlines()[-1]}")
