@@ -23,6 +23,22 @@ from shared.settings import CommonSettings
 log = logging.getLogger("visionmesh")
 
 
+def serve(settings: CommonSettings, make) -> int:
+    """Open the session, build the service with ``make(session)``, run it, always close both.
+
+    The service object has ``svc`` (a Service), ``run() -> int`` and ``close()``.
+    """
+    from shared.zsession import open_session
+
+    with open_session(settings) as session:
+        service = make(session)
+        service.svc.install_signal_handlers()
+        try:
+            return service.run()
+        finally:
+            service.close()
+
+
 def setup_logging(level: str) -> None:
     logging.basicConfig(level=level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
 

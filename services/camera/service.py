@@ -16,9 +16,8 @@ from services.camera.sources import (EndOfStream, SourceError, VideoSource, back
                                      open_source, redact, sleep_until)
 from shared import assets, keys, messages as m
 from shared.credits import CreditLedger
-from shared.service import Service
+from shared.service import Service, serve
 from shared.settings import CommonSettings, UsageError, add_flags, doc, load
-from shared.zsession import open_session
 
 
 class CameraSettings(CommonSettings, kw_only=True, forbid_unknown_fields=True):
@@ -287,10 +286,4 @@ def main(args) -> int:
 def run(s: CameraSettings) -> int:
     validate(s)
     source = open_source(source_spec(s))
-    with open_session(s) as session:
-        camera = Camera(session, s, source)
-        camera.svc.install_signal_handlers()
-        try:
-            return camera.run()
-        finally:
-            camera.close()
+    return serve(s, lambda session: Camera(session, s, source))

@@ -21,9 +21,8 @@ from shared import assets, messages as m
 from shared.credits import DEFAULT_WINDOW, CreditGiver
 from shared.frames import frame_image
 from shared.handlers import LatestPerKey
-from shared.service import Service
+from shared.service import Service, serve
 from shared.settings import CommonSettings, UsageError, add_flags, doc, load
-from shared.zsession import open_session
 
 
 class DetectorSettings(CommonSettings, kw_only=True, forbid_unknown_fields=True):
@@ -250,10 +249,4 @@ def add_arguments(parser) -> None:
 def main(args) -> int:
     s = load(DetectorSettings, "detector", args)
     detector = open_detector(s)
-    with open_session(s) as session:
-        service = DetectorService(session, s, detector)
-        service.svc.install_signal_handlers()
-        try:
-            return service.run()
-        finally:
-            service.close()
+    return serve(s, lambda session: DetectorService(session, s, detector))

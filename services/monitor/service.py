@@ -22,9 +22,8 @@ from services.monitor.stats import CameraStats, Services
 from services.monitor.web import WebServer
 from shared import messages as m
 from shared.frames import frame_image
-from shared.service import Service
+from shared.service import Service, serve
 from shared.settings import CommonSettings, UsageError, add_flags, doc, load
-from shared.zsession import open_session
 
 
 class MonitorSettings(CommonSettings, kw_only=True, forbid_unknown_fields=True):
@@ -265,6 +264,7 @@ class Monitor:
 
     # -- ends of runs ---------------------------------------------------------------------------------
     def run(self) -> int:
+        self.start()
         dashboard = self.s.dashboard if self.s.dashboard is not None else sys.stdout.isatty()
         last_print = 0.0
         while not self.svc.stop_event.wait(0.2):
@@ -335,11 +335,4 @@ def main(args) -> int:
     s = load(MonitorSettings, "monitor", args)
     if s.http:
         parse_http(s.http)
-    with open_session(s) as session:
-        monitor = Monitor(session, s)
-        monitor.svc.install_signal_handlers()
-        try:
-            monitor.start()
-            return monitor.run()
-        finally:
-            monitor.close()
+    return serve(s, lambda session: Monitor(session, s))

@@ -21,9 +21,8 @@ from services.tracker.events import EventBuilder
 from services.tracker.reorder import Reorderer
 from shared import messages as m
 from shared.frames import frame_image, jpeg_crop
-from shared.service import Service
+from shared.service import Service, serve
 from shared.settings import CommonSettings, add_flags, doc, load
-from shared.zsession import open_session
 
 
 class TrackerSettings(CommonSettings, kw_only=True, forbid_unknown_fields=True):
@@ -310,10 +309,4 @@ def add_arguments(parser) -> None:
 
 def main(args) -> int:
     s = load(TrackerSettings, "tracker", args)
-    with open_session(s) as session:
-        service = TrackerService(session, s)
-        service.svc.install_signal_handlers()
-        try:
-            return service.run()
-        finally:
-            service.close()
+    return serve(s, lambda session: TrackerService(session, s))
