@@ -17,7 +17,6 @@ import numpy as np
 
 from bench.common import REPO, Row, assets_dir, interleaved, python, ratio_row
 
-THREADS = 2
 
 
 def _model_path() -> str:
@@ -31,11 +30,11 @@ def _frames(n: int) -> list[np.ndarray]:
     return [src.read() for _ in range(n)]
 
 
-def bare_loop(frames: int) -> float:
+def bare_loop(frames: int, threads: int) -> float:
     import onnxruntime as ort
 
     opts = ort.SessionOptions()
-    opts.intra_op_num_threads = THREADS
+    opts.intra_op_num_threads = threads
     session = ort.InferenceSession(_model_path(), opts, providers=["CPUExecutionProvider"])
     tensor = np.random.default_rng(0).random((1, 3, 416, 416), np.float32) * 255
     for _ in range(5):
@@ -46,10 +45,10 @@ def bare_loop(frames: int) -> float:
     return frames / (time.perf_counter() - t0)
 
 
-def in_process_loop(frames: int, images: list[np.ndarray]) -> float:
+def in_process_loop(frames: int, images: list[np.ndarray], threads: int) -> float:
     from services.detector.model import load_model
 
-    detector = load_model(_model_path(), threads=THREADS)
+    detector = load_model(_model_path(), threads=threads)
     detector.warmup(5)
     t0 = time.perf_counter()
     for i in range(frames):
@@ -63,16 +62,16 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def service_loop(frames: int, warmup: int = 20) -> float:
+def service_loop(frames: int, threads: int, warmup: int = 20, extra: tuple[str, ...] = ()) -> float:
     """Detections/s of a detector process fed by a lossless camera process."""
     import zenoh
 
     det_port, cam_port = _free_port(), _free_port()
     prefix = f"bench{os.getpid()}"
     common = ["--prefix", prefix, "--no-multicast-scouting", "--log-level", "warning"]
-    det = subprocess.Popen([python(), "-m", "services", "detector", "--flow", "lossless", "--threads", str(THREADS),
+    det = subprocess.Popen([python(), "-m", "services", "detector", "--flow", "lossless", "--threads", str(threads),
                             "--model", _model_path(), "--instance", "bench-det", "-l", f"tcp/127.0.0.1:{det_port}",
-                            "-e", f"tcp/127.0.0.1:{cam_port}", *common], cwd=REPO, start_new_session=True)
+                            "-e", f"tcp/127.0.0.1:{cam_port}", *common, *extra], cwd=REPO, start_new_session=True)
     cam = None
     conf = zenoh.Config()
     conf.insert_json5("connect/endpoints", f'["tcp/127.0.0.1:{det_port}"]')
@@ -107,15 +106,20 @@ def run(quick: bool = False) -> list[Row]:
     reps = 2 if quick else 4
     frames = 100 if quick else 300
     images = _frames(50)
-    values = interleaved({
-        "service": lambda: service_loop(frames),
-        "bare session.run": lambda: bare_loop(frames),
-        "in-process loop": lambda: in_process_loop(frames, images),
-    }, reps)
-    note = f"YOLOX-Nano 416x416, {THREADS} onnxruntime threads, {frames} frames per rep, {reps} reps"
-    return [
-        ratio_row("detector", "service vs bare session.run", values, "service", "bare session.run", "fps",
-                  min_ratio=0.9, note=note),
-        ratio_row("detector", "service vs in-process loop", values, "service", "in-process loop", "fps",
-                  min_ratio=0.95),
-    ]
+    rows = []
+    # 2 threads is onnxruntime's default here and the target; 1 thread leaves a core for the
+    # camera and Zenoh, which shows what the service itself costs when cores are not shared.
+    for threads in (2, 1):
+        values = interleaved({
+            "service": lambda: service_loop(frames, threads),
+            "bare session.run": lambda: bare_loop(frames, threads),
+            "in-process loop": lambda: in_process_loop(frames, images, threads),
+        }, reps)
+        note = f"YOLOX-Nano 416x416, {frames} frames per rep, {reps} reps"
+        rows += [
+            ratio_row("detector", f"service vs bare session.run, {threads} thr", values, "service",
+                      "bare session.run", "fps", min_ratio=0.9, note=note if threads == 2 else ""),
+            ratio_row("detector", f"service vs in-process loop, {threads} thr", values, "service",
+                      "in-process loop", "fps", min_ratio=0.95),
+        ]
+    return rows

@@ -162,8 +162,8 @@ def _load_error(path: Path, exc: Exception) -> ModelError:
 
 
 def load_model(path: str | Path, *, threads: int | None = None,
-               providers: list[str] | None = None, labels: str | Path | None = None
-               ) -> "Detector":
+               providers: list[str] | None = None, labels: str | Path | None = None,
+               spinning: bool = True) -> "Detector":
     """Open an ONNX detector; raises :class:`ModelError` with a one-line message."""
     path = Path(path)
     _check_file(path)
@@ -173,6 +173,10 @@ def load_model(path: str | Path, *, threads: int | None = None,
     opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
     if threads:
         opts.intra_op_num_threads = threads
+    if not spinning:
+        # Idle intra-op threads busy-wait by default: fast alone, but on a small shared host
+        # they steal the cores that the camera, the tracker and Zenoh need.
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
     chosen = _resolve_providers(providers)
     try:
         session = ort.InferenceSession(str(path), sess_options=opts, providers=chosen)
@@ -236,8 +240,13 @@ class Detector:
         self.metadata = dict(metadata or {})
         self._feed_name = input_name
         self._fetch = [output_name]
-        self._letterbox = Letterbox(input_size, "yolox" if family == "yolox" else "ultralytics",
-                                    dtype=dtype)
+        self._style = "yolox" if family == "yolox" else "ultralytics"
+        self._dtype = dtype
+        self._letterbox = self.preprocessor()
+
+    def preprocessor(self) -> Letterbox:
+        """A letterbox with an input buffer of its own, for callers that overlap frames."""
+        return Letterbox(self.input_size, self._style, dtype=self._dtype)
 
     def __repr__(self) -> str:
         return (f"Detector({self.name!r}, family={self.family!r}, input_size={self.input_size},"

@@ -7,6 +7,7 @@ while it works on the current one, so it is never idle while frames wait.
 """
 from __future__ import annotations
 
+import functools
 import queue
 import threading
 import time
@@ -37,6 +38,7 @@ class DetectorSettings(CommonSettings, kw_only=True, forbid_unknown_fields=True)
     classes: doc(list[str], "keep only these class names (comma-separated)") = []
     threads: doc(int | None, "onnxruntime intra-op threads (default: onnxruntime's)") = None
     providers: doc(list[str], "onnxruntime execution providers, in order (default: CPU)") = []
+    spinning: doc(bool, "let onnxruntime's idle threads busy-wait (faster alone, slower on shared cores)") = True
     flow: doc(Literal["live", "lossless"], "live: newest frame wins; lossless: credits") = "live"
     cameras: doc(list[str], "camera ids to serve (default: all)") = []
     window: doc(int, "lossless: frames asked for ahead", ge=1, le=64) = DEFAULT_WINDOW
@@ -109,13 +111,18 @@ class DetectorService:
             return
         with self.givers_lock:
             if sample.kind == zenoh.SampleKind.PUT and camera_id not in self.givers:
-                self.givers[camera_id] = CreditGiver(camera_id, self.svc.instance, self.s.window)
-                self.credit_pubs[camera_id] = self.svc.publisher(
-                    self.svc.keys.credit(camera_id), m.Credit, express=True)
+                self._add_camera(camera_id)
             elif sample.kind == zenoh.SampleKind.DELETE:
                 self.givers.pop(camera_id, None)
                 self.credit_pubs.pop(camera_id, None)
         self._send_credits()
+
+    def _add_camera(self, camera_id: str) -> CreditGiver:
+        """Under givers_lock: start giving credits to a camera."""
+        giver = self.givers[camera_id] = CreditGiver(camera_id, self.svc.instance, self.s.window)
+        self.credit_pubs[camera_id] = self.svc.publisher(
+            self.svc.keys.credit(camera_id), m.Credit, express=True)
+        return giver
 
     def _send_credits(self, only: str | None = None) -> None:
         with self.givers_lock:
@@ -134,49 +141,107 @@ class DetectorService:
 
     def run(self) -> int:
         self.svc.ready()
-        last_credit = 0.0
-        window_t, window_n = time.monotonic(), 0
+        if self.lossless:
+            # Frames wait in line anyway: prepare the next one while the model runs on this one
+            # (onnxruntime releases the GIL). Three buffers: filling, queued, in the model.
+            ready: queue.Queue = queue.Queue(maxsize=1)
+            threading.Thread(target=self._prepare_loop, args=(ready, 3), name="prepare", daemon=True).start()
+            take = functools.partial(self._get, ready)
+        else:
+            # Live: never prefetch, or a frame would wait a whole inference before its turn.
+            take = functools.partial(self._prepare_next, self.detector.preprocessor())
+        last_credit, window_t, window_n = 0.0, time.monotonic(), 0
         while not self.svc.stop_event.is_set():
             if self.lossless and time.monotonic() - last_credit >= self.s.credit_interval_s:
                 self._send_credits()
                 last_credit = time.monotonic()
-            sample = self._next_sample(0.05)
-            if sample is None:
+            job = take()
+            if job is None:
                 continue
-            frame = self.svc.decode(sample, m.Frame)
-            if frame is None or not self._serves(frame.camera_id):
-                continue
-            if not self.lossless:
-                if not self._mine(frame.seq):
-                    self.svc.counters["frames_for_other_replicas"] += 1
-                    continue
-                self._count_dropped(frame)
+            self._finish(*job)
             if self.lossless:
-                with self.givers_lock:
-                    giver = self.givers.get(frame.camera_id)
-                    if giver is None:  # frames before the camera's token reached us
-                        giver = self.givers[frame.camera_id] = CreditGiver(
-                            frame.camera_id, self.svc.instance, self.s.window)
-                        self.credit_pubs[frame.camera_id] = self.svc.publisher(
-                            self.svc.keys.credit(frame.camera_id), m.Credit, express=True)
-                    giver.on_frame(frame.stream)
-            try:
-                self._process(frame)
-            except Exception as exc:  # a frame that breaks the model must not stop the service
-                self.svc.counters["handler_errors"] += 1
-                self.svc.warn.warning("process", f"frame {frame.camera_id}/{frame.seq} failed: {exc!r}")
-            if self.lossless:
-                with self.givers_lock:
-                    self.givers[frame.camera_id].on_done(frame.seq)
-                self._send_credits(frame.camera_id)
                 last_credit = time.monotonic()
             window_n += 1
-            now = time.monotonic()
-            if now - window_t >= 1.0:
-                self.svc.gauges["fps"] = window_n / (now - window_t)
-                window_t, window_n = now, 0
+            if time.monotonic() - window_t >= 1.0:
+                self.svc.gauges["fps"] = window_n / (time.monotonic() - window_t)
+                window_t, window_n = time.monotonic(), 0
                 self._update_gauges()
         return 0
+
+    def _prepare_next(self, letterbox):
+        return self._prepare(self._take(0.05), letterbox)
+
+    def _get(self, ready: queue.Queue):
+        try:
+            return ready.get(timeout=0.05)
+        except queue.Empty:
+            return None
+
+    def _prepare_loop(self, ready: queue.Queue, buffers: int) -> None:
+        letterboxes = [self.detector.preprocessor() for _ in range(buffers)]
+        i = 0
+        while not self.svc.stop_event.is_set():
+            job = self._prepare(self._take(0.05), letterboxes[i % buffers])
+            if job is None:
+                continue
+            while not self.svc.stop_event.is_set():
+                try:
+                    ready.put(job, timeout=0.1)
+                    break
+                except queue.Full:
+                    continue
+            i += 1
+
+    def _take(self, timeout: float) -> m.Frame | None:
+        """The next frame this replica should detect, or None."""
+        sample = self._next_sample(timeout)
+        if sample is None:
+            return None
+        frame = self.svc.decode(sample, m.Frame)
+        if frame is None or not self._serves(frame.camera_id):
+            return None
+        if not self.lossless:
+            if not self._mine(frame.seq):
+                self.svc.counters["frames_for_other_replicas"] += 1
+                return None
+            self._count_dropped(frame)
+        else:
+            with self.givers_lock:
+                giver = self.givers.get(frame.camera_id)
+                if giver is None:  # frames before the camera's token reached us
+                    giver = self._add_camera(frame.camera_id)
+                giver.on_frame(frame.stream)
+        return frame
+
+    def _prepare(self, frame: m.Frame | None, letterbox):
+        """Pixels into the model's input tensor: (frame, tensor, transform, preprocess_ms)."""
+        if frame is None:
+            return None
+        t0 = time.perf_counter()
+        try:
+            tensor, transform = letterbox(frame_image(frame))
+        except m.DecodeError as exc:
+            self.svc.counters["decode_errors"] += 1
+            self.svc.warn.warning("jpeg", f"rejected frame {frame.camera_id}/{frame.seq}: {exc}")
+            self._done(frame)
+            return None
+        return frame, tensor, transform, (time.perf_counter() - t0) * 1e3
+
+    def _finish(self, frame: m.Frame, tensor, transform, preprocess_ms: float) -> None:
+        try:
+            self._detect_and_publish(frame, tensor, transform, preprocess_ms)
+        except Exception as exc:  # a frame that breaks the model must not stop the service
+            self.svc.counters["handler_errors"] += 1
+            self.svc.warn.warning("process", f"frame {frame.camera_id}/{frame.seq} failed: {exc!r}")
+        self._done(frame)
+
+    def _done(self, frame: m.Frame) -> None:
+        if self.lossless:
+            with self.givers_lock:
+                giver = self.givers.get(frame.camera_id)
+                if giver is not None:
+                    giver.on_done(frame.seq)
+            self._send_credits(frame.camera_id)
 
     def _count_dropped(self, frame: m.Frame) -> None:
         """Live flow: frames of ours between two we detected were dropped (skipped or lost)."""
@@ -185,27 +250,26 @@ class DetectorService:
             self.svc.counters["frames_dropped"] += max(0, (frame.seq - prev[1]) // len(self.replicas) - 1)
         self.last_seq[frame.camera_id] = (frame.stream, frame.seq)
 
-    def _process(self, frame: m.Frame) -> None:
-        try:
-            image = frame_image(frame)
-        except m.DecodeError as exc:
-            self.svc.counters["decode_errors"] += 1
-            self.svc.warn.warning("jpeg", f"rejected frame {frame.camera_id}/{frame.seq}: {exc}")
-            return
+    def _detect_and_publish(self, frame: m.Frame, tensor, transform, preprocess_ms: float) -> None:
         s = self.s
-        result = self.detector.detect(image, score=s.score, iou=s.iou, agnostic=not s.per_class_nms,
-                                      max_det=s.max_det, classes=self.class_filter)
-        t = result.timings
-        self.inference_ms.append(t.inference_ms)
+        t0 = time.perf_counter()
+        output = self.detector.infer(tensor)
+        t1 = time.perf_counter()
+        result = self.detector.postprocess(output, transform, score=s.score, iou=s.iou,
+                                           agnostic=not s.per_class_nms, max_det=s.max_det,
+                                           classes=self.class_filter)
+        t2 = time.perf_counter()
+        inference_ms = (t1 - t0) * 1e3
+        self.inference_ms.append(inference_ms)
         msg = m.Detections(
             camera_id=frame.camera_id, seq=frame.seq, stamp_ns=frame.stamp_ns, stream=frame.stream,
-            width=frame.width,
-            height=frame.height, model=self.detector.name, instance=self.svc.instance,
-            preprocess_ms=t.preprocess_ms, inference_ms=t.inference_ms,
-            postprocess_ms=t.postprocess_ms, publish_ns=time.time_ns(),
-            detections=[m.Detection(class_id=int(c), label=result.label(int(c)),
-                                    score=float(sc), box=[float(v) for v in box])
-                        for box, sc, c in zip(result.boxes, result.scores, result.class_ids)])
+            width=frame.width, height=frame.height, model=self.detector.name, instance=self.svc.instance,
+            preprocess_ms=preprocess_ms, inference_ms=inference_ms, postprocess_ms=(t2 - t1) * 1e3,
+            publish_ns=time.time_ns(),
+            detections=[m.Detection(class_id=int(c), label=result.label(int(c)), score=float(sc),
+                                    box=[float(v) for v in box])
+                        for box, sc, c in zip(result.boxes.tolist(), result.scores.tolist(),
+                                              result.class_ids.tolist())])
         pub = self.publishers.get(frame.camera_id)
         if pub is None:
             pub = self.publishers[frame.camera_id] = self.svc.publisher(
@@ -233,7 +297,7 @@ def open_detector(s: DetectorSettings):
     path = s.model or str(assets.resolve("yolox_nano", s.assets or None))
     try:
         detector = load_model(path, threads=s.threads, providers=s.providers or None,
-                              labels=s.labels or None)
+                              labels=s.labels or None, spinning=s.spinning)
         if s.classes:
             detector.class_ids_for(s.classes)
     except (ModelError, ValueError) as exc:
