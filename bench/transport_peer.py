@@ -2,8 +2,9 @@
 
 ``raw`` is plain zenoh-python: put the frame's bytes, read them back with ``to_bytes``.
 ``ours`` is the project's path: a Frame Struct with the pixels as a memoryview, encoded by
-msgspec, published through shared.service.declare_publisher, decoded by shared.messages and
-viewed as a numpy image. Both use the same publisher settings (reliable, blocking) and the
+msgspec, published through shared.service.declare_publisher with the FrameHeader attachment,
+decoded by shared.messages and viewed as a numpy image. Raw carries its send time in an
+attachment too. Both use the same publisher settings (reliable, blocking) and the
 same callback subscriber, so the difference is exactly what visionmesh adds.
 """
 from __future__ import annotations
@@ -92,7 +93,8 @@ def publish(args) -> None:
             else:
                 frame = m.Frame(camera_id="bench", seq=seq, stamp_ns=stamp, width=W, height=H,
                                 encoding="bgr8", data=memoryview(img).cast("B"), publish_ns=stamp)
-                pub.put(m.encode(frame))
+                # As the camera does: the header rides in the attachment.
+                pub.put(m.encode(frame), attachment=m.encode(m.FrameHeader(seq, stamp)))
         time.sleep(0.5)
 
 
