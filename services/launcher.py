@@ -6,6 +6,7 @@ others, with multicast scouting off, so two ``up`` runs on one machine never see
 from __future__ import annotations
 
 import importlib.util
+import os
 import json
 import shlex
 import signal
@@ -33,7 +34,8 @@ class UpSettings(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     fps: doc(float | None, "camera rate (default: the source's own; lossless: as fast as possible)") = None
     camera_id: doc(str, "camera id") = "cam0"
     replicas: doc(int, "detector processes sharing the work", ge=1, le=16) = 1
-    threads: doc(int | None, "onnxruntime intra-op threads per detector") = None
+    threads: doc(int | None, "onnxruntime intra-op threads per detector (default: one core fewer"
+                 " than the host has, since the other services share it)") = None
     score: doc(float | None, "detector score threshold") = None
     http: doc(str, "monitor web address HOST:PORT ('' to turn it off)") = "127.0.0.1:8080"
     summary_json: doc(str, "write the end-of-run summary here (finite runs)") = ""
@@ -51,6 +53,13 @@ class UpSettings(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
 
 MODULES = {"camera": "services.camera.service", "detector": "services.detector.service",
            "tracker": "services.tracker.service", "monitor": "services.monitor.service"}
+
+
+def default_threads(replicas: int) -> int:
+    """onnxruntime takes every core by default and busy-waits on them; on one host with the
+    camera, tracker and monitor beside it that starves them (and itself: measured in
+    bench/pipeline.py). Leave a core for the rest, and split what is left among replicas."""
+    return max(1, ((os.cpu_count() or 2) - 1) // replicas)
 
 
 def free_port() -> int:
@@ -118,7 +127,7 @@ def _service_flags(service: str, s: UpSettings, source: str) -> list[str]:
         flags += ["--flow", s.mode]
         flags += ["--model", s.model] if s.model else []
         flags += ["--assets", s.assets] if s.assets else []
-        flags += ["--threads", str(s.threads)] if s.threads else []
+        flags += ["--threads", str(s.threads or default_threads(s.replicas))]
         flags += ["--score", str(s.score)] if s.score is not None else []
         flags += shlex.split(s.detector_args)
     elif service == "tracker":
