@@ -9,12 +9,12 @@ from __future__ import annotations
 import os
 import queue
 import signal
-import socket
 import subprocess
 import time
 
 import numpy as np
 
+from shared.procs import free_port
 from bench.common import REPO, Row, assets_dir, interleaved, python, ratio_row
 
 
@@ -56,17 +56,11 @@ def in_process_loop(frames: int, images: list[np.ndarray], threads: int) -> floa
     return frames / (time.perf_counter() - t0)
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def service_loop(frames: int, threads: int, warmup: int = 20, extra: tuple[str, ...] = ()) -> float:
     """Detections/s of a detector process fed by a lossless camera process."""
     import zenoh
 
-    det_port, cam_port = _free_port(), _free_port()
+    det_port, cam_port = free_port(), free_port()
     prefix = f"bench{os.getpid()}"
     common = ["--prefix", prefix, "--no-multicast-scouting", "--log-level", "warning"]
     det = subprocess.Popen([python(), "-m", "services", "detector", "--flow", "lossless", "--threads", str(threads),

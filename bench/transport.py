@@ -2,20 +2,14 @@
 from __future__ import annotations
 
 import json
-import socket
 import subprocess
 
+from shared.procs import free_port
 from bench.common import REPO, Row, interleaved, median, python, ratio_row
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _pair(mode: str, shm: bool, count: int, rate: float) -> dict:
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     common = ["--mode", mode, "--endpoint", endpoint, "--count", str(count), "--rate", str(rate),
               "--shm", str(int(shm))]
     sub = subprocess.Popen([python(), "-m", "bench.transport_peer", "sub", *common], cwd=REPO,

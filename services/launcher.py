@@ -10,7 +10,6 @@ import os
 import json
 import shlex
 import signal
-import socket
 import sys
 import threading
 import time
@@ -22,6 +21,7 @@ import zenoh
 from services.supervisor import Child, Supervisor
 from shared import assets, messages as m
 from shared.keys import Keys
+from shared.procs import free_port
 from shared.settings import UsageError, add_flags, doc, load
 
 
@@ -60,12 +60,6 @@ def default_threads(replicas: int) -> int:
     camera, tracker and monitor beside it that starves them (and itself: measured in
     bench/pipeline.py). Leave a core for the rest, and split what is left among replicas."""
     return max(1, ((os.cpu_count() or 2) - 1) // replicas)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def available(service: str) -> bool:

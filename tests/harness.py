@@ -2,25 +2,15 @@
 from __future__ import annotations
 
 import json
-import os
-import signal
-import socket
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import zenoh
 
 from shared import messages as m
+from shared.procs import ManagedProcess, free_port, visionmesh  # noqa: F401  (the tests' toolkit)
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def client_config(endpoint: str, mode: str = "peer") -> zenoh.Config:
@@ -31,52 +21,7 @@ def client_config(endpoint: str, mode: str = "peer") -> zenoh.Config:
     return conf
 
 
-class Proc:
-    """One service process, its log in a file, stopped by its own PID."""
-
-    def __init__(self, name: str, argv: list[str], log_dir: Path, env: dict | None = None):
-        self.name = name
-        self.argv = argv
-        self.log_path = log_dir / f"{name}.log"
-        self._log = open(self.log_path, "ab")
-        full_env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
-        self.popen = subprocess.Popen(argv, stdout=self._log, stderr=subprocess.STDOUT,
-                                      env=full_env, cwd=REPO, start_new_session=True)
-
-    @property
-    def pid(self) -> int:
-        return self.popen.pid
-
-    def alive(self) -> bool:
-        return self.popen.poll() is None
-
-    def log(self) -> str:
-        if not self._log.closed:
-            self._log.flush()
-        return self.log_path.read_text(errors="replace")
-
-    def kill9(self) -> None:
-        if self.alive():
-            os.kill(self.pid, signal.SIGKILL)
-            self.popen.wait(5)
-
-    def stop(self, timeout: float = 5.0) -> int | None:
-        if self.alive():
-            self.popen.send_signal(signal.SIGTERM)
-            try:
-                self.popen.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.popen.kill()
-                self.popen.wait(5)
-        self._log.close()
-        return self.popen.returncode
-
-    def wait(self, timeout: float) -> int:
-        return self.popen.wait(timeout)
-
-
-def visionmesh(*args: str) -> list[str]:
-    return [sys.executable, "-m", "services", *args]
+Proc = ManagedProcess
 
 
 class Mesh:

@@ -4,7 +4,6 @@ import queue
 import time
 
 import msgspec
-import zenoh
 
 VIDEO = "videos/one-by-one-person-detection.mp4"
 

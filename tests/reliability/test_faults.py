@@ -7,7 +7,6 @@ import time
 import urllib.request
 
 import psutil
-import pytest
 
 from tests.harness import Proc, free_port, visionmesh
 

@@ -6,7 +6,7 @@ import pytest
 
 from services.tracker.byte_tracker import ByteTracker, TrackerConfig, iou_matrix, assign
 
-from .sim import FPS, NS, box, feed, ids_near, random_scene, stamp
+from .sim import FPS, box, feed, ids_near, random_scene, stamp
 
 
 def test_empty_and_shapes():
