@@ -47,6 +47,8 @@ class UpSettings(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     detector_args: doc(str, "extra flags for each detector") = ""
     tracker_args: doc(str, "extra flags for the tracker") = ""
     monitor_args: doc(str, "extra flags for the monitor") = ""
+    listen: doc(str, "where your own tools and scripts connect (-e) to reach the pipeline;"
+                 " a free port is used instead if this one is taken") = "tcp/127.0.0.1:7447"
     quiet: doc(bool, "no status line") = False
     log_level: doc(Literal["debug", "info", "warning", "error"], "log level of the children") = "info"
 
@@ -170,11 +172,15 @@ def main(args) -> int:
     signal.signal(signal.SIGINT, on_signal)
     conf = zenoh.Config()
     conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{up_port}"]))
+    # The launcher's own session is the door for outside tools: a peer that connects to it
+    # learns the children's loopback endpoints by gossip and talks to them directly.
+    listen = [f"tcp/127.0.0.1:{up_port}"] + ([s.listen] if s.listen and _port_free(s.listen) else [])
+    conf.insert_json5("listen/endpoints", json.dumps(listen))
     conf.insert_json5("connect/endpoints", json.dumps(
         [f"tcp/127.0.0.1:{p}" for n, p in ports.items() if n != "up"]))
     conf.insert_json5("scouting/multicast/enabled", "false")
     code = 0
+    print(f"visionmesh up: connect your tools with -e {listen[-1]}", flush=True)
     with zenoh.open(conf) as session:
         def on_status(sample):
             try:
@@ -225,6 +231,18 @@ def main(args) -> int:
             detectors = [c for c in sup.children if c.startswith("detector-")]
             sup.stop_all(timeout_s=4.5, stages=[[s.camera_id, *detectors], ["tracker"]])
     return code
+
+
+def _port_free(endpoint: str) -> bool:
+    import socket
+
+    host, _, port = endpoint.partition("/")[2].rpartition(":")
+    try:
+        with socket.socket() as sock:
+            sock.bind((host.strip("[]"), int(port)))
+        return True
+    except (OSError, ValueError):
+        return False
 
 
 def _wait_ready(session, keys: Keys, sup: Supervisor, instances: list[str], stop: threading.Event,

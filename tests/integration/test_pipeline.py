@@ -1,5 +1,6 @@
 """The whole pipeline through `visionmesh up`: real processes, real model, real video."""
 import json
+import subprocess
 import time
 import urllib.request
 
@@ -53,8 +54,10 @@ def test_lossless_run_of_the_demo_video(shared_data, tmp_path):
 
 def test_live_run_reports_latency_and_metrics(shared_data, tmp_path):
     port = free_port()
+    door = f"tcp/127.0.0.1:{free_port()}"
     up = Proc("up", visionmesh("up", "--source", str(shared_data / VIDEO), "--assets", str(shared_data),
-                               "--http", f"127.0.0.1:{port}", "--log-level", "warning"), tmp_path)
+                               "--http", f"127.0.0.1:{port}", "--listen", door, "--log-level", "warning"),
+              tmp_path)
     base = f"http://127.0.0.1:{port}"
     try:
         deadline = time.monotonic() + 90
@@ -84,6 +87,10 @@ def test_live_run_reports_latency_and_metrics(shared_data, tmp_path):
         assert ups == {"camera": 1, "detector": 1, "tracker": 1, "monitor": 1}
         kids = children_of(up.pid)
         assert len(kids) >= 4
+        # Outside tools reach the router-less pipeline through up's own endpoint.
+        echo = subprocess.run(visionmesh("echo", "cam0/tracks", "--once", "-e", door, "--no-multicast-scouting"),
+                              capture_output=True, text=True, timeout=30)
+        assert json.loads(echo.stdout)["type"] == "Tracks", echo.stderr
     finally:
         t0 = time.monotonic()
         up.stop(timeout=8)
