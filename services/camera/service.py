@@ -135,7 +135,8 @@ class Camera:
                 self.read_index += 1
                 return img
             except EndOfStream:
-                if not s.loop or src.info.frame_count is None:
+                # A loop that yields nothing (start past the end) would spin: end instead.
+                if not s.loop or src.info.frame_count is None or self.read_index == s.start_frame:
                     return None
                 src.seek(s.start_frame)
                 self.read_index = s.start_frame

@@ -116,9 +116,10 @@ class VideoSource(Source):
         self.cap = self._open()
 
     def seek(self, frame: int) -> None:
-        if frame > 0:
-            self.cap.set(cv2.CAP_PROP_POS_FRAMES, frame)
-            self.position = frame
+        # Seeking to 0 matters too: it is how a looping file starts again.
+        if not self.cap.set(cv2.CAP_PROP_POS_FRAMES, frame) and frame == 0:
+            self.reopen()
+        self.position = frame
 
     def read(self) -> np.ndarray:
         ok, img = self.cap.read()

@@ -114,6 +114,17 @@ def test_lossless_file_delivers_every_seq_exactly_once(mesh, tmp_path):
     assert "end of stream after 100 frames" in cam.log()
 
 
+def test_live_file_loops_at_its_end(mesh, tmp_path):
+    video = tmp_path / "ten.mp4"
+    write_video(video, 10)
+    cam = mesh.start("camera", "camera", "--source", str(video), "--fps", "50")
+    mesh.wait_ready("camera", "cam0", proc=cam)
+    time.sleep(2.0)
+    counters = mesh.stats("camera", "cam0").counters
+    print(f"10-frame file at 50 fps for 2 s: {counters.get('frames_published')} frames, {counters.get('loops')} loops")
+    assert counters.get("frames_published", 0) >= 40 and counters.get("loops", 0) >= 3
+
+
 def test_lossless_waits_for_credits_and_splits_work(mesh, tmp_path):
     video = tmp_path / "sixty.mp4"
     write_video(video, 60)

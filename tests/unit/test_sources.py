@@ -55,3 +55,20 @@ def test_empty_and_not_a_video(tmp_path):
 def test_backoff_doubles_to_a_cap():
     delays = backoff_delays(0.5, 4)
     assert [next(delays) for _ in range(6)] == [0.5, 1, 2, 4, 4, 4]
+
+
+def test_a_looping_file_starts_again(tmp_path):
+    import cv2
+
+    path = tmp_path / "five.mp4"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 10, (64, 48))
+    for i in range(5):
+        writer.write(np.full((48, 64, 3), i * 40, np.uint8))
+    writer.release()
+    src = open_source(str(path))
+    first = [src.read() for _ in range(5)]
+    with pytest.raises(EndOfStream):
+        src.read()
+    src.seek(0)
+    again = [src.read() for _ in range(5)]
+    assert all(abs(int(a.mean()) - int(b.mean())) <= 2 for a, b in zip(first, again))
