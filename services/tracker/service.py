@@ -24,6 +24,9 @@ from shared.frames import frame_image, jpeg_crop
 from shared.service import Service, serve
 from shared.settings import CommonSettings, add_flags, doc, load
 
+FRAME_RING = 8
+"""Frames held per camera for thumbnails: those newer than the detections being applied."""
+
 
 class TrackerSettings(CommonSettings, kw_only=True, forbid_unknown_fields=True):
     flow: doc(Literal["live", "lossless"], "lossless: wait for every seq (within the window)") = "live"
@@ -47,7 +50,6 @@ class CameraState:
     events: EventBuilder
     reorder: Reorderer
     labels: dict[int, str] = field(default_factory=dict)
-    frames: deque = field(default_factory=lambda: deque(maxlen=4))
     thumbs: dict[int, tuple[float, bytes]] = field(default_factory=dict)
     stream: str = ""
     end_of_stream_seq: int | None = None
@@ -64,6 +66,9 @@ class TrackerService:
         self.tracker_config = TrackerConfig(track_high=s.track_high, new_track=s.new_track,
                                             min_hits=s.min_hits, lost_buffer_s=s.lost_buffer_s)
         self.cameras: dict[str, CameraState] = {}
+        # Recent frames per camera for thumbnails, (stream, seq, sample), kept apart from
+        # CameraState so the frames that arrive before a camera's first detections are kept.
+        self.frames: dict[str, deque] = {}
         self.inbox: queue.SimpleQueue = queue.SimpleQueue()
         self.history: deque[m.TrackEvent] = deque(maxlen=s.history)
         self.history_lock = threading.Lock()
@@ -95,9 +100,13 @@ class TrackerService:
     # -- callbacks -------------------------------------------------------------------------------
     def _on_frame(self, sample: zenoh.Sample) -> None:
         header = m.decode_header(sample.attachment)
-        state = self.cameras.get(str(sample.key_expr).rsplit("/", 2)[-2])
-        if header is not None and state is not None:
-            state.frames.append((header.seq, sample))
+        if header is None:
+            return
+        camera_id = str(sample.key_expr).rsplit("/", 2)[-2]
+        ring = self.frames.get(camera_id)
+        if ring is None:
+            ring = self.frames.setdefault(camera_id, deque(maxlen=FRAME_RING))
+        ring.append((header.stream, header.seq, sample))
 
     def _on_history_query(self, query: zenoh.Query) -> None:
         camera = str(query.key_expr).split("/")[-3]
@@ -216,7 +225,7 @@ class TrackerService:
         tracking_ms = (time.perf_counter() - t0) * 1e3
         events = state.events.process(out, msg.camera_id, msg.seq, msg.stamp_ns)
         if self.s.thumbnails:
-            self._update_thumbnails(state, out, msg.seq)
+            self._update_thumbnails(state, out, msg)
         tracks = [m.Track(track_id=int(t.track_id), class_id=int(t.class_id),
                           label=state.labels.get(int(t.class_id), str(t.class_id)), score=float(t.score),
                           box=[float(v) for v in t.box], velocity=[float(v) for v in t.velocity],
@@ -228,17 +237,34 @@ class TrackerService:
         self.svc.counters["frames_tracked"] += 1
         self._publish_events(state, msg.camera_id, events)
 
-    def _update_thumbnails(self, state: CameraState, out, seq: int) -> None:
-        frames = {s: smp for s, smp in state.frames}
-        if seq not in frames:
+    def _frame_sample(self, msg: m.Detections):
+        """The frame these detections were made on, if still held; older ones are let go."""
+        ring = self.frames.get(msg.camera_id)
+        if ring is None:
+            return None
+        # Detections are applied in seq order, so no earlier frame of this stream is needed
+        # again: releasing them early also gives their shared-memory buffers back.
+        while ring and ring[0][0] == msg.stream and ring[0][1] < msg.seq:
+            ring.popleft()
+        for stream, seq, sample in list(ring):
+            if stream == msg.stream and seq == msg.seq:
+                return sample
+        return None
+
+    def _update_thumbnails(self, state: CameraState, out, msg: m.Detections) -> None:
+        sample = self._frame_sample(msg)
+        if sample is None:
+            if len(out):
+                self.svc.counters["thumbnail_frames_missed"] += 1
             return
+        seq = msg.seq
         image = None
         for t in out:
             best = state.thumbs.get(int(t.track_id))
             if best is not None and t.score <= best[0] + 0.02:
                 continue
             if image is None:
-                frame = self.svc.decode(frames[seq], m.Frame)
+                frame = self.svc.decode(sample, m.Frame)
                 if frame is None:
                     return
                 try:
