@@ -58,7 +58,8 @@ services:
       <<: *environment
       VISIONMESH_FLOW: ${FLOW:-live}
       VISIONMESH_MODEL: ${MODEL:-}
-      VISIONMESH_THREADS: ${DETECTOR_THREADS:-2}
+      VISIONMESH_THREADS: ${DETECTOR_THREADS:-0}   # 0: auto (the container's cores)
+      VISIONMESH_WORKERS: ${DETECTOR_WORKERS:-0}   # 0: auto (lossless: one per core; live: 1)
     deploy:
       replicas: ${DETECTOR_REPLICAS:-1}   # or: docker compose up --scale detector=3
     healthcheck:

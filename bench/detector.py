@@ -1,8 +1,11 @@
 """Detector: the service's lossless throughput against a bare ``session.run`` loop and against
 an in-process loop of the same preprocess, inference and postprocess code.
 
-All three run YOLOX-Nano with the same onnxruntime thread count on the same synthetic frames
+All run YOLOX-Nano on the same synthetic frames with the same number of onnxruntime threads
 (the service gets them from a real camera process, lossless, as fast as its credits allow).
+The service's lossless default on 2 cores is 2 workers of 1 thread each; it is compared with
+the bare loop at 2 threads (onnxruntime's default here), with a bare loop laid out as the
+service (2 concurrent runs of 1 thread), and with an in-process loop of that same layout.
 """
 from __future__ import annotations
 
@@ -10,6 +13,7 @@ import os
 import queue
 import signal
 import subprocess
+import threading
 import time
 
 import numpy as np
@@ -30,33 +34,49 @@ def _frames(n: int) -> list[np.ndarray]:
     return [src.read() for _ in range(n)]
 
 
-def bare_loop(frames: int, threads: int) -> float:
+def _concurrently(callers: int, frames: int, work) -> float:
+    """frames/s of ``work(caller, i)`` run ``frames`` times in all, split among ``callers`` threads."""
+    def loop(caller: int) -> None:
+        for i in range(caller, frames, callers):
+            work(caller, i)
+    threads = [threading.Thread(target=loop, args=(c,)) for c in range(callers)]
+    t0 = time.perf_counter()
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    return frames / (time.perf_counter() - t0)
+
+
+def bare_loop(frames: int, threads: int, callers: int = 1) -> float:
+    """``session.run`` on a ready tensor; ``callers`` threads share the session."""
     import onnxruntime as ort
 
     opts = ort.SessionOptions()
     opts.intra_op_num_threads = threads
     session = ort.InferenceSession(_model_path(), opts, providers=["CPUExecutionProvider"])
-    tensor = np.random.default_rng(0).random((1, 3, 416, 416), np.float32) * 255
+    tensors = [np.random.default_rng(c).random((1, 3, 416, 416), np.float32) * 255 for c in range(callers)]
     for _ in range(5):
-        session.run(None, {"images": tensor})
-    t0 = time.perf_counter()
-    for _ in range(frames):
-        session.run(None, {"images": tensor})
-    return frames / (time.perf_counter() - t0)
+        session.run(None, {"images": tensors[0]})
+    return _concurrently(callers, frames, lambda c, _: session.run(None, {"images": tensors[c]}))
 
 
-def in_process_loop(frames: int, images: list[np.ndarray], threads: int) -> float:
+def in_process_loop(frames: int, images: list[np.ndarray], threads: int, workers: int = 1) -> float:
+    """Detector.detect (preprocess, inference, postprocess) on frames, ``workers`` threads."""
     from services.detector.model import load_model
 
     detector = load_model(_model_path(), threads=threads)
     detector.warmup(5)
-    t0 = time.perf_counter()
-    for i in range(frames):
-        detector.detect(images[i % len(images)])
-    return frames / (time.perf_counter() - t0)
+    letterboxes = [detector.preprocessor() for _ in range(workers)]
+
+    def detect(worker: int, i: int) -> None:
+        tensor, transform = letterboxes[worker](images[i % len(images)])
+        detector.postprocess(detector.infer(tensor), transform)
+    return _concurrently(workers, frames, detect)
 
 
-def service_loop(frames: int, threads: int, warmup: int = 20, extra: tuple[str, ...] = ()) -> float:
+def service_loop(frames: int, threads: int, workers: int, warmup: int = 20,
+                 extra: tuple[str, ...] = ()) -> float:
     """Detections/s of a detector process fed by a lossless camera process."""
     import zenoh
 
@@ -64,6 +84,7 @@ def service_loop(frames: int, threads: int, warmup: int = 20, extra: tuple[str, 
     prefix = f"bench{os.getpid()}"
     common = ["--prefix", prefix, "--no-multicast-scouting", "--log-level", "warning"]
     det = subprocess.Popen([python(), "-m", "services", "detector", "--flow", "lossless", "--threads", str(threads),
+                            "--workers", str(workers),
                             "--model", _model_path(), "--instance", "bench-det", "-l", f"tcp/127.0.0.1:{det_port}",
                             "-e", f"tcp/127.0.0.1:{cam_port}", *common, *extra], cwd=REPO, start_new_session=True)
     cam = None
@@ -100,20 +121,38 @@ def run(quick: bool = False) -> list[Row]:
     reps = 2 if quick else 4
     frames = 100 if quick else 300
     images = _frames(50)
-    rows = []
-    # 2 threads is onnxruntime's default here and the target; 1 thread leaves a core for the
-    # camera and Zenoh, which shows what the service itself costs when cores are not shared.
-    for threads in (2, 1):
-        values = interleaved({
-            "service": lambda: service_loop(frames, threads),
-            "bare session.run": lambda: bare_loop(frames, threads),
-            "in-process loop": lambda: in_process_loop(frames, images, threads),
-        }, reps)
-        note = f"YOLOX-Nano 416x416, {frames} frames per rep, {reps} reps"
-        rows += [
-            ratio_row("detector", f"service vs bare session.run, {threads} thr", values, "service",
-                      "bare session.run", "fps", min_ratio=0.9, note=note if threads == 2 else ""),
-            ratio_row("detector", f"service vs in-process loop, {threads} thr", values, "service",
-                      "in-process loop", "fps", min_ratio=0.95),
-        ]
+    note = f"YOLOX-Nano 416x416, {frames} frames per rep, {reps} reps"
+    # 2 cores: onnxruntime's default is 2 threads. The service's lossless default spends them
+    # as 2 workers x 1 thread; "1 worker x 2 threads" is the live layout, shown for comparison.
+    values = interleaved({
+        "service": lambda: service_loop(frames, threads=1, workers=2),
+        "service, 1 worker x 2 threads": lambda: service_loop(frames, threads=2, workers=1),
+        "bare session.run, 2 threads": lambda: bare_loop(frames, 2),
+        "bare, 2 runs x 1 thread": lambda: bare_loop(frames, 1, callers=2),
+        "in-process, 2 workers x 1 thread": lambda: in_process_loop(frames, images, 1, workers=2),
+    }, reps)
+    rows = [
+        ratio_row("detector", "service (lossless default: 2 workers x 1 thread) vs bare session.run, 2 threads",
+                  values, "service", "bare session.run, 2 threads", "fps", min_ratio=0.9, note=note),
+        ratio_row("detector", "service vs bare laid out the same (2 concurrent runs x 1 thread)", values,
+                  "service", "bare, 2 runs x 1 thread", "fps", min_ratio=0.9,
+                  note="the cost of the camera process, Zenoh and the service itself"),
+        ratio_row("detector", "service vs in-process loop, same layout", values, "service",
+                  "in-process, 2 workers x 1 thread", "fps", min_ratio=0.95),
+        ratio_row("detector", "service 1 worker x 2 threads vs bare session.run, 2 threads", values,
+                  "service, 1 worker x 2 threads", "bare session.run, 2 threads", "fps",
+                  note="one frame at a time on both cores: why lossless uses one worker per core"),
+    ]
+    # 1 thread leaves a core for the camera and Zenoh: what the service costs, cores unshared.
+    one = interleaved({
+        "service": lambda: service_loop(frames, threads=1, workers=1),
+        "bare session.run": lambda: bare_loop(frames, 1),
+        "in-process loop": lambda: in_process_loop(frames, images, 1),
+    }, reps)
+    rows += [
+        ratio_row("detector", "service vs bare session.run, 1 worker x 1 thread", one, "service",
+                  "bare session.run", "fps", min_ratio=0.9),
+        ratio_row("detector", "service vs in-process loop, 1 worker x 1 thread", one, "service",
+                  "in-process loop", "fps", min_ratio=0.95),
+    ]
     return rows

@@ -6,7 +6,6 @@ others, with multicast scouting off, so two ``up`` runs on one machine never see
 from __future__ import annotations
 
 import importlib.util
-import os
 import json
 import shlex
 import signal
@@ -21,7 +20,7 @@ import zenoh
 from services.supervisor import Child, Supervisor
 from shared import assets, messages as m
 from shared.keys import Keys
-from shared.procs import free_port
+from shared.procs import free_port, usable_cpus
 from shared.settings import UsageError, add_flags, doc, load
 
 
@@ -34,8 +33,10 @@ class UpSettings(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     fps: doc(float | None, "camera rate (default: the source's own; lossless: as fast as possible)") = None
     camera_id: doc(str, "camera id") = "cam0"
     replicas: doc(int, "detector processes sharing the work", ge=1, le=16) = 1
-    threads: doc(int | None, "onnxruntime intra-op threads per detector (default: one core fewer"
-                 " than the host has, since the other services share it)") = None
+    threads: doc(int, "onnxruntime intra-op threads per detector worker (0: live, one core"
+                 " fewer than the host has; lossless, 1)", ge=0, le=256) = 0
+    workers: doc(int, "frames each detector works on at once (0: live 1; lossless, the host's"
+                 " cores shared among the replicas)", ge=0, le=64) = 0
     score: doc(float | None, "detector score threshold") = None
     http: doc(str, "monitor web address HOST:PORT ('' to turn it off)") = "127.0.0.1:8080"
     summary_json: doc(str, "write the end-of-run summary here (finite runs)") = ""
@@ -57,11 +58,18 @@ MODULES = {"camera": "services.camera.service", "detector": "services.detector.s
            "tracker": "services.tracker.service", "monitor": "services.monitor.service"}
 
 
-def default_threads(replicas: int) -> int:
-    """onnxruntime takes every core by default and busy-waits on them; on one host with the
-    camera, tracker and monitor beside it that starves them (and itself: measured in
-    bench/pipeline.py). Leave a core for the rest, and split what is left among replicas."""
-    return max(1, ((os.cpu_count() or 2) - 1) // replicas)
+def detector_layout(mode: str, replicas: int) -> tuple[int, int]:
+    """(workers, threads) per detector, measured in bench/pipeline.py.
+
+    Live: one frame at a time. onnxruntime takes every core by default and busy-waits on them,
+    which beside the camera, tracker and monitor starves them (and itself): leave them a core.
+    Lossless: one single-threaded frame per core. Independent frames need no barrier across
+    cores after every layer, and a worker that loses its core to the camera holds no other up.
+    """
+    cpus = usable_cpus()
+    if mode == "lossless":
+        return max(1, cpus // replicas), 1
+    return 1, max(1, (cpus - 1) // replicas)
 
 
 def available(service: str) -> bool:
@@ -123,10 +131,12 @@ def _service_flags(service: str, s: UpSettings, source: str) -> list[str]:
         flags += ["--flow", s.mode]
         flags += ["--model", s.model] if s.model else []
         flags += ["--assets", s.assets] if s.assets else []
-        flags += ["--threads", str(s.threads or default_threads(s.replicas))]
+        workers, threads = detector_layout(s.mode, s.replicas)
+        flags += ["--workers", str(s.workers or workers), "--threads", str(s.threads or threads)]
         flags += ["--score", str(s.score)] if s.score is not None else []
         flags += shlex.split(s.detector_args)
     elif service == "tracker":
+        flags += ["--flow", s.mode]  # lossless: wait for every seq, and never drop tracks
         flags += shlex.split(s.tracker_args)
     elif service == "monitor":
         # up prints its own status line; the monitor's table would interleave with it.

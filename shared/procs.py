@@ -18,6 +18,14 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def usable_cpus() -> int:
+    """The cores this process may run on (a container's CPU set, not the host's count)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # not on Linux
+        return os.cpu_count() or 1
+
+
 def visionmesh(*args: str) -> list[str]:
     """The argv that runs ``visionmesh ARGS`` with this interpreter."""
     return [sys.executable, "-m", "services", *args]

@@ -89,6 +89,7 @@ class Letterbox:
         self._pad = PAD_VALUE / 255.0 if style == "ultralytics" else float(PAD_VALUE)
         self._layout: tuple[int, int, int, int] | None = None  # (new_w, new_h, pad_x, pad_y)
         self._resized: np.ndarray | None = None
+        self._planes: list[np.ndarray] = []
 
     def __call__(self, image: np.ndarray) -> tuple[np.ndarray, LetterboxTransform]:
         image = as_bgr(image)
@@ -102,6 +103,7 @@ class Letterbox:
             tensor[:, :y0] = tensor[:, y1:] = self._pad
             tensor[:, y0:y1, :x0] = tensor[:, y0:y1, x1:] = self._pad
             self._resized = np.empty((new_h, new_w, 3), np.uint8)
+            self._planes = [np.empty((new_h, new_w), np.uint8) for _ in range(3)]
             self._layout = layout
         if (new_w, new_h) == (src_w, src_h):
             resized = image
@@ -109,7 +111,9 @@ class Letterbox:
             resized = cv2.resize(image, (new_w, new_h), dst=self._resized,
                                  interpolation=cv2.INTER_LINEAR)
         ys, xs = slice(t.pad_y, t.pad_y + new_h), slice(t.pad_x, t.pad_x + new_w)
-        planes = cv2.split(resized)  # contiguous planes: faster than strided HWC->CHW casts
+        # Contiguous planes, into buffers of our own: faster than strided HWC->CHW casts, and
+        # no fresh allocation per frame.
+        planes = cv2.split(resized, self._planes)
         if self.style == "yolox":
             for c in range(3):
                 self.tensor[0, c, ys, xs] = planes[c]

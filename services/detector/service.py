@@ -22,6 +22,7 @@ from shared import assets, messages as m
 from shared.credits import DEFAULT_WINDOW, CreditGiver
 from shared.frames import frame_image
 from shared.handlers import LatestPerKey
+from shared.procs import usable_cpus
 from shared.service import Service, serve
 from shared.settings import CommonSettings, UsageError, add_flags, doc, load
 
@@ -36,13 +37,27 @@ class DetectorSettings(CommonSettings, kw_only=True, forbid_unknown_fields=True)
     per_class_nms: doc(bool, "NMS per class instead of class-agnostic") = False
     max_det: doc(int, "most detections per frame", ge=1) = 300
     classes: doc(list[str], "keep only these class names (comma-separated)") = []
-    threads: doc(int | None, "onnxruntime intra-op threads (default: onnxruntime's)") = None
+    threads: doc(int, "onnxruntime intra-op threads per worker (0: onnxruntime's default with"
+                 " one worker, else the cores shared among the workers)", ge=0, le=256) = 0
+    workers: doc(int, "frames detected at once, each in its own thread on the one model"
+                 " (0: lossless one per core, up to 8; live 1)", ge=0, le=64) = 0
     providers: doc(list[str], "onnxruntime execution providers, in order (default: CPU)") = []
     spinning: doc(bool, "let onnxruntime's idle threads busy-wait (faster alone, slower on shared cores)") = True
     flow: doc(Literal["live", "lossless"], "live: newest frame wins; lossless: credits") = "live"
     cameras: doc(list[str], "camera ids to serve (default: all)") = []
     window: doc(int, "lossless: frames asked for ahead", ge=1, le=64) = DEFAULT_WINDOW
     credit_interval_s: doc(float, "lossless: credit refresh period", gt=0) = 0.25
+
+
+def default_workers(flow: str) -> int:
+    """Lossless throughput: one frame per core, each run on one thread, beats one frame at a
+    time on every core (no per-layer barrier across cores; measured in bench/detector.py).
+    Live: one frame at a time on all cores gives the freshest result."""
+    return min(usable_cpus(), 8) if flow == "lossless" else 1
+
+
+def default_threads(workers: int) -> int | None:
+    return None if workers == 1 else max(1, usable_cpus() // workers)
 
 
 class DetectorService:
@@ -58,6 +73,9 @@ class DetectorService:
         self.givers: dict[str, CreditGiver] = {}
         self.givers_lock = threading.Lock()
         self.inference_ms: deque[float] = deque(maxlen=200)
+        self.workers = s.workers or default_workers(s.flow)
+        self.svc.info["workers"] = str(self.workers)
+        self.lock = threading.Lock()
         self.last_seq: dict[str, tuple[str, int]] = {}
         self.svc.info.update(model=detector.name, family=detector.family, flow=s.flow,
                              providers=",".join(detector.session.get_providers()))
@@ -119,7 +137,9 @@ class DetectorService:
 
     def _add_camera(self, camera_id: str) -> CreditGiver:
         """Under givers_lock: start giving credits to a camera."""
-        giver = self.givers[camera_id] = CreditGiver(camera_id, self.svc.instance, self.s.window)
+        # Each worker needs a frame in hand and one on its way.
+        window = max(self.s.window, self.workers + 1)
+        giver = self.givers[camera_id] = CreditGiver(camera_id, self.svc.instance, window)
         self.credit_pubs[camera_id] = self.svc.publisher(
             self.svc.keys.credit(camera_id), m.Credit, express=True)
         return giver
@@ -141,56 +161,65 @@ class DetectorService:
 
     def run(self) -> int:
         self.svc.ready()
+        n = self.workers
         if self.lossless:
-            # Frames wait in line anyway: prepare the next one while the model runs on this one
-            # (onnxruntime releases the GIL). Three buffers: filling, queued, in the model.
-            ready: queue.Queue = queue.Queue(maxsize=1)
-            threading.Thread(target=self._prepare_loop, args=(ready, 3), name="prepare", daemon=True).start()
-            take = functools.partial(self._get, ready)
+            # Frames wait in line anyway: one thread prepares the next while the workers run
+            # the model (onnxruntime releases the GIL). A tensor goes back to the free list
+            # once the model is done with it: n in the model, one queued, one being filled.
+            free: queue.SimpleQueue = queue.SimpleQueue()
+            for _ in range(n + 2):
+                free.put(self.detector.preprocessor())
+            ready: queue.SimpleQueue = queue.SimpleQueue()
+            threads = [threading.Thread(target=self._prepare_loop, args=(free, ready), name="prepare")]
+            threads += [threading.Thread(target=self._lossless_worker, args=(free, ready), name=f"detect-{i}")
+                        for i in range(n)]
         else:
             # Live: never prefetch, or a frame would wait a whole inference before its turn.
-            take = functools.partial(self._prepare_next, self.detector.preprocessor())
-        last_credit, window_t, window_n = 0.0, time.monotonic(), 0
-        while not self.svc.stop_event.is_set():
-            if self.lossless and time.monotonic() - last_credit >= self.s.credit_interval_s:
-                self._send_credits()
-                last_credit = time.monotonic()
-            job = take()
-            if job is None:
-                continue
-            self._finish(*job)
+            threads = [threading.Thread(target=self._live_worker, name=f"detect-{i}") for i in range(n)]
+        for t in threads:
+            t.daemon = True
+            t.start()
+        window_t, window_n = time.monotonic(), self.svc.counters["frames_detected"]
+        while not self.svc.stop_event.wait(self.s.credit_interval_s if self.lossless else 0.25):
             if self.lossless:
-                last_credit = time.monotonic()
-            window_n += 1
-            if time.monotonic() - window_t >= 1.0:
-                self.svc.gauges["fps"] = window_n / (time.monotonic() - window_t)
-                window_t, window_n = time.monotonic(), 0
+                self._send_credits()  # a refresh: credits are states, so a lost one heals
+            now = time.monotonic()
+            if now - window_t >= 1.0:
+                done = self.svc.counters["frames_detected"]
+                self.svc.gauges["fps"] = (done - window_n) / (now - window_t)
+                window_t, window_n = now, done
                 self._update_gauges()
+        for t in threads:
+            t.join(timeout=5)
         return 0
 
-    def _prepare_next(self, letterbox):
-        return self._prepare(self._take(0.05), letterbox)
-
-    def _get(self, ready: queue.Queue):
-        try:
-            return ready.get(timeout=0.05)
-        except queue.Empty:
-            return None
-
-    def _prepare_loop(self, ready: queue.Queue, buffers: int) -> None:
-        letterboxes = [self.detector.preprocessor() for _ in range(buffers)]
-        i = 0
+    def _live_worker(self) -> None:
+        letterbox = self.detector.preprocessor()
         while not self.svc.stop_event.is_set():
-            job = self._prepare(self._take(0.05), letterboxes[i % buffers])
-            if job is None:
-                continue
-            while not self.svc.stop_event.is_set():
+            job = self._prepare(self._take(0.05), letterbox)
+            if job is not None:
+                self._finish(*job)
+
+    def _prepare_loop(self, free: queue.SimpleQueue, ready: queue.SimpleQueue) -> None:
+        letterbox = None
+        while not self.svc.stop_event.is_set():
+            if letterbox is None:  # a free tensor first, so no frame is held while we wait
                 try:
-                    ready.put(job, timeout=0.1)
-                    break
-                except queue.Full:
+                    letterbox = free.get(timeout=0.05)
+                except queue.Empty:
                     continue
-            i += 1
+            job = self._prepare(self._take(0.05), letterbox)
+            if job is not None:
+                ready.put((letterbox, job))
+                letterbox = None
+
+    def _lossless_worker(self, free: queue.SimpleQueue, ready: queue.SimpleQueue) -> None:
+        while not self.svc.stop_event.is_set():
+            try:
+                letterbox, job = ready.get(timeout=0.05)
+            except queue.Empty:
+                continue
+            self._finish(*job, release=functools.partial(free.put, letterbox))
 
     def _take(self, timeout: float) -> m.Frame | None:
         """The next frame this replica should detect, or None."""
@@ -227,11 +256,21 @@ class DetectorService:
             return None
         return frame, tensor, transform, (time.perf_counter() - t0) * 1e3
 
-    def _finish(self, frame: m.Frame, tensor, transform, preprocess_ms: float) -> None:
+    def _finish(self, frame: m.Frame, tensor, transform, preprocess_ms: float,
+                release=None) -> None:
+        """Detect and publish; ``release()`` hands the input tensor back once the model is done."""
         try:
-            self._detect_and_publish(frame, tensor, transform, preprocess_ms)
+            try:
+                t0 = time.perf_counter()
+                output = self.detector.infer(tensor)
+                inference_ms = (time.perf_counter() - t0) * 1e3
+            finally:
+                if release is not None:
+                    release()
+            self._publish(frame, output, transform, preprocess_ms, inference_ms)
         except Exception as exc:  # a frame that breaks the model must not stop the service
-            self.svc.counters["handler_errors"] += 1
+            with self.lock:
+                self.svc.counters["handler_errors"] += 1
             self.svc.warn.warning("process", f"frame {frame.camera_id}/{frame.seq} failed: {exc!r}")
         self._done(frame)
 
@@ -250,16 +289,14 @@ class DetectorService:
             self.svc.counters["frames_dropped"] += max(0, (frame.seq - prev[1]) // len(self.replicas) - 1)
         self.last_seq[frame.camera_id] = (frame.stream, frame.seq)
 
-    def _detect_and_publish(self, frame: m.Frame, tensor, transform, preprocess_ms: float) -> None:
+    def _publish(self, frame: m.Frame, output, transform, preprocess_ms: float,
+                 inference_ms: float) -> None:
         s = self.s
-        t0 = time.perf_counter()
-        output = self.detector.infer(tensor)
         t1 = time.perf_counter()
         result = self.detector.postprocess(output, transform, score=s.score, iou=s.iou,
                                            agnostic=not s.per_class_nms, max_det=s.max_det,
                                            classes=self.class_filter)
         t2 = time.perf_counter()
-        inference_ms = (t1 - t0) * 1e3
         self.inference_ms.append(inference_ms)
         msg = m.Detections(
             camera_id=frame.camera_id, seq=frame.seq, stamp_ns=frame.stamp_ns, stream=frame.stream,
@@ -270,12 +307,14 @@ class DetectorService:
                                     box=[float(v) for v in box])
                         for box, sc, c in zip(result.boxes.tolist(), result.scores.tolist(),
                                               result.class_ids.tolist())])
-        pub = self.publishers.get(frame.camera_id)
-        if pub is None:
-            pub = self.publishers[frame.camera_id] = self.svc.publisher(
-                self.svc.keys.detections(frame.camera_id), m.Detections, lossless=self.lossless)
-        pub.put(m.encode(msg))
-        self.svc.counters["frames_detected"] += 1
+        payload = m.encode(msg)
+        with self.lock:  # workers publish in turn: one publisher per camera, exact counters
+            pub = self.publishers.get(frame.camera_id)
+            if pub is None:
+                pub = self.publishers[frame.camera_id] = self.svc.publisher(
+                    self.svc.keys.detections(frame.camera_id), m.Detections, lossless=self.lossless)
+            pub.put(payload)
+            self.svc.counters["frames_detected"] += 1
 
     def _update_gauges(self) -> None:
         if self.inference_ms:
@@ -296,7 +335,8 @@ class DetectorService:
 def open_detector(s: DetectorSettings):
     path = s.model or str(assets.resolve("yolox_nano", s.assets or None))
     try:
-        detector = load_model(path, threads=s.threads, providers=s.providers or None,
+        threads = s.threads or default_threads(s.workers or default_workers(s.flow))
+        detector = load_model(path, threads=threads, providers=s.providers or None,
                               labels=s.labels or None, spinning=s.spinning)
         if s.classes:
             detector.class_ids_for(s.classes)

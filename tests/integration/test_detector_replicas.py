@@ -1,4 +1,4 @@
-"""Detector replicas in lossless flow: the work is split, nothing is done twice, a death is absorbed."""
+"""Detector replicas and workers: the work is split, nothing is done twice, a death is absorbed."""
 import collections
 import queue
 import time
@@ -25,9 +25,9 @@ def drain(inbox):
         out.append((t, msg["seq"], msg["instance"]))
 
 
-def start_replicas(mesh, shared_data, names):
+def start_replicas(mesh, shared_data, names, workers=2):
     procs = [mesh.start(n, "detector", "--instance", n, "--flow", "lossless", "--threads", "1",
-                        "--assets", str(shared_data)) for n in names]
+                        "--workers", str(workers), "--assets", str(shared_data)) for n in names]
     for n, p in zip(names, procs):
         mesh.wait_ready("detector", n, proc=p)
     return procs
@@ -72,7 +72,7 @@ def test_killing_a_replica_hands_its_frames_to_the_other(mesh, shared_data):
     repeats = [s for s, n in seqs.items() if n > 1]
     print(f"kill -9 det-a after {sum(1 for x in seen if x[0] <= killed_at)} detections; "
           f"det-b took over; frames done twice (in flight at the kill): {repeats}")
-    assert len(repeats) <= 2  # at most the dead replica's window
+    assert len(repeats) <= 3  # at most the dead replica's window: 2 workers + 1 on its way
     # Frames the dead replica held were re-sent: the survivor had them well within 1 s.
     gap = max(t2 - t1 for (t1, _, _), (t2, _, _) in zip(after, after[1:])) if len(after) > 1 else 0
     print(f"longest pause in detections after the kill: {gap * 1000:.0f} ms; "
@@ -80,3 +80,37 @@ def test_killing_a_replica_hands_its_frames_to_the_other(mesh, shared_data):
     assert after[0][0] - killed_at < 1.0
     assert "end of stream after 240 frames" in cam.log()
     assert b.alive()
+
+
+def test_one_detector_with_three_workers_detects_each_frame_once(mesh, shared_data):
+    """Three frames in the model at once, out of one process: none lost, none twice."""
+    (det,) = start_replicas(mesh, shared_data, ["det-w"], workers=3)
+    sub, inbox = collect_detections(mesh.session)
+    cam = mesh.start("camera", "camera", "--source", str(shared_data / VIDEO), "--flow", "lossless",
+                     "--no-loop", "--max-frames", "120")
+    assert cam.wait(120) == 0, cam.log()
+    time.sleep(0.5)
+    sub.undeclare()
+    seqs = collections.Counter(seq for _, seq, _ in drain(inbox))
+    assert sorted(seqs) == list(range(120)) and set(seqs.values()) == {1}
+    status = mesh.stats("detector", "det-w")
+    assert status.info["workers"] == "3" and status.counters["frames_detected"] == 120
+    assert status.counters.get("handler_errors", 0) == 0
+
+
+def test_live_workers_take_the_newest_frames_and_never_the_same_one(mesh, shared_data):
+    det = mesh.start("det-live", "detector", "--instance", "det-live", "--workers", "2", "--threads", "1",
+                     "--assets", str(shared_data))
+    mesh.wait_ready("detector", "det-live", proc=det)
+    sub, inbox = collect_detections(mesh.session)
+    mesh.start("camera", "camera", "--source", "synthetic", "--fps", "60")
+    deadline = time.monotonic() + 30
+    got = []
+    while len(got) < 40 and time.monotonic() < deadline:
+        got += drain(inbox)
+        time.sleep(0.05)
+    sub.undeclare()
+    seqs = collections.Counter(seq for _, seq, _ in got)
+    assert len(seqs) >= 40 and set(seqs.values()) == {1}, seqs
+    status = mesh.stats("detector", "det-live")
+    assert status.info["workers"] == "2" and status.counters.get("handler_errors", 0) == 0
