@@ -2,9 +2,10 @@
 
 fps: ``visionmesh up --mode lossless --no-loop`` on the demo video, against one process that
 reads the frames with cv2 and calls Detector.detect, ByteTracker.update and
-EventBuilder.process in a loop (no Zenoh). Both use onnxruntime's default threads; a second
-pair runs both with one thread, to tell the cost of the processes apart from that of
-onnxruntime's threads competing with them for the cores. Each run is a fresh process, the
+EventBuilder.process in a loop (no Zenoh). The pipeline runs as ``up`` lays it out (lossless: a
+single-threaded detector worker per core), the monolith with onnxruntime's default threads; a
+second pair runs both one frame at a time on one thread, to tell the cost of the processes
+apart from that of sharing the cores. Each run is a fresh process, the
 alternatives alternate, and both clocks start once SKIP frames are done, so model loading,
 warm-up and process start-up count on neither side.
 
@@ -225,7 +226,8 @@ def run(quick: bool) -> list[Row]:
             "pipeline": measure("pipeline", lambda: run_pipeline(max_frames, Path(tmp))),
             "monolith 1 thread": measure("monolith 1 thread", lambda: run_monolith(max_frames, 1)),
             "pipeline 1 thread": measure("pipeline 1 thread",
-                                         lambda: run_pipeline(max_frames, Path(tmp), "--threads", "1")),
+                                         lambda: run_pipeline(max_frames, Path(tmp), "--threads", "1",
+                                                              "--workers", "1")),
         }, reps)
         live = [retry_port_clash(lambda: run_live(live_s, Path(tmp))) for _ in range(1 if quick else 2)]
     return fps_rows(fps, results, reps) + live_rows(live, live_s)
@@ -235,16 +237,18 @@ def fps_rows(fps: dict, results: dict, reps: int) -> list[Row]:
     pipe, mono = results["pipeline"], results["monolith"]
     rows = [
         ratio_row(BENCH, "fps (lossless, 4 processes)", fps, "pipeline", "monolith", "fps", min_ratio=0.9,
-                  note=f"{pipe[0]['frames']} frames, onnxruntime default threads; fps = frames/time "
+                  note=f"{pipe[0]['frames']} frames; up's layout (lossless: a 1-thread detector worker per"
+                       f" core), monolith: onnxruntime's default threads; fps = frames/time "
                        f"from the {SKIP}th tracked frame to the last poll before the end (monitor's "
                        f"frames_tracked polled every {POLL_S:g} s); monolith from its {SKIP}th frame: "
                        f"start-up and model load excluded on both sides; median of {reps}"),
         ratio_row(BENCH, "fps, 1 onnxruntime thread both", fps, "pipeline 1 thread", "monolith 1 thread",
-                  "fps", note="--threads 1: onnxruntime's threads no longer compete with the other"
-                              " processes for the 2 cores"),
+                  "fps", note="--threads 1 --workers 1: one frame at a time on one core, a core left"
+                              " for the other processes"),
         ratio_row(BENCH, "inference mean in that run", {k: [r["inference_ms_mean"] for r in v]
                                                         for k, v in results.items()},
-                  "pipeline", "monolith", "ms", note="default threads; the same model on the same frames"),
+                  "pipeline", "monolith", "ms", note="the same model on the same frames; the pipeline's"
+                                                     " workers run 1 thread each"),
         ratio_row(BENCH, "CPU per frame, all processes", {k: [r["cpu_ms_per_frame"] for r in v]
                                                           for k, v in results.items()},
                   "pipeline", "monolith", "ms", note="user+system over the same span as fps, launcher included"),

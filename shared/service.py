@@ -51,9 +51,13 @@ def default_instance(kind: str) -> str:
 def declare_publisher(session: zenoh.Session, key: str, msg_type: type[m.Message], *,
                       lossless: bool = False, express: bool = False) -> zenoh.Publisher:
     """A publisher for ``msg_type``: lossless streams block rather than drop, live ones drop
-    rather than queue, and the encoding names the message and its version."""
+    rather than queue, and the encoding names the message and its version.
+
+    Live streams are also express: sent at once instead of waiting to be batched with the
+    next message, since a live consumer wants the newest message soonest (measured ~1 ms less
+    from a frame's put to the detector, in bench/pipeline.py's live breakdown)."""
     return session.declare_publisher(
-        key, encoding=zenoh.Encoding(msg_type.wire_encoding()), express=express,
+        key, encoding=zenoh.Encoding(msg_type.wire_encoding()), express=express or not lossless,
         reliability=zenoh.Reliability.RELIABLE,
         congestion_control=zenoh.CongestionControl.BLOCK if lossless else zenoh.CongestionControl.DROP)
 

@@ -26,6 +26,10 @@ from shared.service import Service, serve
 from shared.settings import CommonSettings, UsageError, add_flags, doc, load
 
 
+VIEW_IDLE_S = 10.0
+"""The annotated view is drawn while its picture was asked for within this long."""
+
+
 class MonitorSettings(CommonSettings, kw_only=True, forbid_unknown_fields=True):
     http: doc(str, "web view, /metrics, /api/stats and /healthz at HOST:PORT ('' for none)") = "127.0.0.1:8080"
     window_s: doc(float, "sliding window for rates and latency percentiles", gt=0) = 10.0
@@ -60,6 +64,7 @@ class Monitor:
         self.events: deque[m.TrackEvent] = deque(maxlen=s.recent_events)
         self.frames: dict[str, deque] = {}
         self.jpeg: dict[str, bytes] = {}
+        self.view_wanted: dict[str, float] = {}  # camera -> when its picture was last asked for
         self._undrawable: dict[str, object] = {}
         self.inbox: queue.SimpleQueue = queue.SimpleQueue()
         self.log = EventsLog(s.events_log, int(s.events_log_max_mb * 1024 * 1024)) if s.events_log else None
@@ -218,13 +223,20 @@ class Monitor:
             return list(self.events)
 
     def latest_jpeg(self, camera_id: str) -> bytes | None:
+        self.view_wanted[camera_id] = time.monotonic()
         return self.jpeg.get(camera_id)
 
     # -- the annotated view -----------------------------------------------------------------------
     def _view_worker(self) -> None:
         period = 1.0 / self.s.view_fps
         while not self.svc.stop_event.wait(period):
+            now = time.monotonic()
             for camera_id, ring in list(self.frames.items()):
+                # Drawing costs a decode and a JPEG encode per period: only while someone
+                # watches (and once, so that the first request finds a picture).
+                seen = self.view_wanted.get(camera_id)
+                if camera_id in self.jpeg and (seen is None or now - seen > VIEW_IDLE_S):
+                    continue
                 try:
                     self._draw(camera_id, ring)
                 except Exception as exc:

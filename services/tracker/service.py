@@ -224,8 +224,6 @@ class TrackerService:
         out = state.tracker.update(boxes, scores, class_ids, msg.stamp_ns)
         tracking_ms = (time.perf_counter() - t0) * 1e3
         events = state.events.process(out, msg.camera_id, msg.seq, msg.stamp_ns)
-        if self.s.thumbnails:
-            self._update_thumbnails(state, out, msg)
         tracks = [m.Track(track_id=int(t.track_id), class_id=int(t.class_id),
                           label=state.labels.get(int(t.class_id), str(t.class_id)), score=float(t.score),
                           box=[float(v) for v in t.box], velocity=[float(v) for v in t.velocity],
@@ -235,6 +233,9 @@ class TrackerService:
             detections_publish_ns=msg.publish_ns, tracking_ms=tracking_ms, publish_ns=time.time_ns(),
             tracks=tracks)))
         self.svc.counters["frames_tracked"] += 1
+        # Thumbnails after the tracks are out: cropping and JPEG encoding stay off their latency.
+        if self.s.thumbnails:
+            self._update_thumbnails(state, out, msg)
         self._publish_events(state, msg.camera_id, events)
 
     def _frame_sample(self, msg: m.Detections):
