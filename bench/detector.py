@@ -4,8 +4,9 @@ an in-process loop of the same preprocess, inference and postprocess code.
 All run YOLOX-Nano on the same synthetic frames with the same number of onnxruntime threads
 (the service gets them from a real camera process, lossless, as fast as its credits allow).
 The service's lossless default on 2 cores is 2 workers of 1 thread each; it is compared with
-the bare loop at 2 threads (onnxruntime's default here), with a bare loop laid out as the
-service (2 concurrent runs of 1 thread), and with an in-process loop of that same layout.
+the bare loop at 2 threads (onnxruntime's default here) and with an in-process loop at 2
+threads, as the targets ask, and with a bare loop and an in-process loop laid out as the
+service (2 concurrent runs of 1 thread).
 """
 from __future__ import annotations
 
@@ -129,16 +130,20 @@ def run(quick: bool = False) -> list[Row]:
         "service, 1 worker x 2 threads": lambda: service_loop(frames, threads=2, workers=1),
         "bare session.run, 2 threads": lambda: bare_loop(frames, 2),
         "bare, 2 runs x 1 thread": lambda: bare_loop(frames, 1, callers=2),
+        "in-process loop, 2 threads": lambda: in_process_loop(frames, images, 2),
         "in-process, 2 workers x 1 thread": lambda: in_process_loop(frames, images, 1, workers=2),
     }, reps)
     rows = [
         ratio_row("detector", "service (lossless default: 2 workers x 1 thread) vs bare session.run, 2 threads",
                   values, "service", "bare session.run, 2 threads", "fps", min_ratio=0.9, note=note),
         ratio_row("detector", "service vs bare laid out the same (2 concurrent runs x 1 thread)", values,
-                  "service", "bare, 2 runs x 1 thread", "fps", min_ratio=0.9,
-                  note="the cost of the camera process, Zenoh and the service itself"),
-        ratio_row("detector", "service vs in-process loop, same layout", values, "service",
-                  "in-process, 2 workers x 1 thread", "fps", min_ratio=0.95),
+                  "service", "bare, 2 runs x 1 thread", "fps",
+                  note="a stricter anchor than the target's: the bare loop with the service's own layout"),
+        ratio_row("detector", "service vs in-process loop (pre, inference, post in turn), 2 threads", values,
+                  "service", "in-process loop, 2 threads", "fps", min_ratio=0.95),
+        ratio_row("detector", "service vs in-process loop laid out the same (2 workers x 1 thread)", values,
+                  "service", "in-process, 2 workers x 1 thread", "fps",
+                  note="what the camera process and Zenoh cost when the model already fills both cores"),
         ratio_row("detector", "service 1 worker x 2 threads vs bare session.run, 2 threads", values,
                   "service, 1 worker x 2 threads", "bare session.run, 2 threads", "fps",
                   note="one frame at a time on both cores: why lossless uses one worker per core"),

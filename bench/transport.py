@@ -53,4 +53,13 @@ def run(quick: bool = False) -> list[Row]:
         rows.append(Row("transport", f"p50 latency at 100 msg/s, {label}", o, a, "raw", "ms",
                         target="<= raw + 0.1 ms" if shm else "", met=(o - a <= 0.1) if shm else None,
                         samples=lat))
+        if shm:
+            # The live pipeline's rate: what one frame hop costs when the cores are mostly idle
+            # between frames (the floor under bench/pipeline.py's live latency).
+            slow = interleaved({"ours": lambda: _pair("ours", shm, 40 if quick else 80, 10.0)["p50_ms"],
+                                "raw": lambda: _pair("raw", shm, 40 if quick else 80, 10.0)["p50_ms"]},
+                               min(reps, 3))
+            rows.append(Row("transport", "p50 latency at 10 msg/s, shm on", median(slow["ours"]),
+                            median(slow["raw"]), "raw", "ms", samples=slow,
+                            note="one 640x480 frame hop at the live demo's rate, put to decoded"))
     return rows
