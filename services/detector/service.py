@@ -49,15 +49,19 @@ class DetectorSettings(CommonSettings, kw_only=True, forbid_unknown_fields=True)
     credit_interval_s: doc(float, "lossless: credit refresh period", gt=0) = 0.25
 
 
-def default_workers(flow: str) -> int:
+def workers_for(s: DetectorSettings) -> int:
     """Lossless throughput: one frame per core, each run on one thread, beats one frame at a
     time on every core (no per-layer barrier across cores; measured in bench/detector.py).
     Live: one frame at a time on all cores gives the freshest result."""
-    return min(usable_cpus(), 8) if flow == "lossless" else 1
+    if s.workers:
+        return s.workers
+    return min(usable_cpus(), 8) if s.flow == "lossless" else 1
 
 
-def default_threads(workers: int) -> int | None:
-    return None if workers == 1 else max(1, usable_cpus() // workers)
+def threads_for(s: DetectorSettings) -> int | None:
+    """onnxruntime's own default for a single worker, else the cores shared among them."""
+    workers = workers_for(s)
+    return s.threads or (None if workers == 1 else max(1, usable_cpus() // workers))
 
 
 class DetectorService:
@@ -73,12 +77,12 @@ class DetectorService:
         self.givers: dict[str, CreditGiver] = {}
         self.givers_lock = threading.Lock()
         self.inference_ms: deque[float] = deque(maxlen=200)
-        self.workers = s.workers or default_workers(s.flow)
-        self.svc.info["workers"] = str(self.workers)
+        self.workers = workers_for(s)
         self.lock = threading.Lock()
         self.last_seq: dict[str, tuple[str, int]] = {}
         self.svc.info.update(model=detector.name, family=detector.family, flow=s.flow,
-                             providers=",".join(detector.session.get_providers()))
+                             providers=",".join(detector.session.get_providers()),
+                             workers=str(self.workers))
         frames_key = self.svc.keys.frame("*")
         if self.lossless:
             self.inbox: queue.SimpleQueue = queue.SimpleQueue()
@@ -335,8 +339,7 @@ class DetectorService:
 def open_detector(s: DetectorSettings):
     path = s.model or str(assets.resolve("yolox_nano", s.assets or None))
     try:
-        threads = s.threads or default_threads(s.workers or default_workers(s.flow))
-        detector = load_model(path, threads=threads, providers=s.providers or None,
+        detector = load_model(path, threads=threads_for(s), providers=s.providers or None,
                               labels=s.labels or None, spinning=s.spinning)
         if s.classes:
             detector.class_ids_for(s.classes)

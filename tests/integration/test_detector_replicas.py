@@ -33,15 +33,20 @@ def start_replicas(mesh, shared_data, names, workers=2):
     return procs
 
 
-def test_two_replicas_split_the_frames_exactly_once(mesh, shared_data):
-    start_replicas(mesh, shared_data, ["det-a", "det-b"])
+def lossless_run(mesh, shared_data, frames):
+    """(arrival, seq, instance) of every detection of a finite lossless camera run."""
     sub, inbox = collect_detections(mesh.session)
     cam = mesh.start("camera", "camera", "--source", str(shared_data / VIDEO), "--flow", "lossless",
-                     "--no-loop", "--max-frames", "200")
+                     "--no-loop", "--max-frames", str(frames))
     assert cam.wait(120) == 0, cam.log()
     time.sleep(0.5)
     sub.undeclare()
-    got = drain(inbox)
+    return drain(inbox)
+
+
+def test_two_replicas_split_the_frames_exactly_once(mesh, shared_data):
+    start_replicas(mesh, shared_data, ["det-a", "det-b"])
+    got = lossless_run(mesh, shared_data, 200)
     seqs = collections.Counter(seq for _, seq, _ in got)
     share = collections.Counter(inst for _, _, inst in got)
     print(f"200 frames, two replicas: share {dict(share)}")
@@ -84,14 +89,8 @@ def test_killing_a_replica_hands_its_frames_to_the_other(mesh, shared_data):
 
 def test_one_detector_with_three_workers_detects_each_frame_once(mesh, shared_data):
     """Three frames in the model at once, out of one process: none lost, none twice."""
-    (det,) = start_replicas(mesh, shared_data, ["det-w"], workers=3)
-    sub, inbox = collect_detections(mesh.session)
-    cam = mesh.start("camera", "camera", "--source", str(shared_data / VIDEO), "--flow", "lossless",
-                     "--no-loop", "--max-frames", "120")
-    assert cam.wait(120) == 0, cam.log()
-    time.sleep(0.5)
-    sub.undeclare()
-    seqs = collections.Counter(seq for _, seq, _ in drain(inbox))
+    start_replicas(mesh, shared_data, ["det-w"], workers=3)
+    seqs = collections.Counter(seq for _, seq, _ in lossless_run(mesh, shared_data, 120))
     assert sorted(seqs) == list(range(120)) and set(seqs.values()) == {1}
     status = mesh.stats("detector", "det-w")
     assert status.info["workers"] == "3" and status.counters["frames_detected"] == 120
