@@ -54,8 +54,8 @@ def declare_publisher(session: zenoh.Session, key: str, msg_type: type[m.Message
     rather than queue, and the encoding names the message and its version.
 
     Live streams are also express: sent at once instead of waiting to be batched with the
-    next message, since a live consumer wants the newest message soonest (measured ~1 ms less
-    from a frame's put to the detector, in bench/pipeline.py's live breakdown)."""
+    next message, since a live consumer wants the newest message soonest (about 1 ms less
+    from a frame's put to the detector in an A/B run of the live pipeline on 2 cores)."""
     return session.declare_publisher(
         key, encoding=zenoh.Encoding(msg_type.wire_encoding()), express=express or not lossless,
         reliability=zenoh.Reliability.RELIABLE,
