@@ -144,18 +144,19 @@ def test_router_restart_clients_reconnect(tmp_path, shared_data):
         mesh.start("tracker", "tracker", "--instance", "trk", *args)
         for service, instance in [("camera", "cam0"), ("detector", "det"), ("tracker", "trk")]:
             mesh.wait_ready(service, instance)
-        before = mesh.stats("tracker", "trk").counters.get("frames_tracked", 0)
-        assert before > 0
-        mesh.router.kill9()
-        time.sleep(1.0)
-        mesh.router = mesh.start("router2", "router", "-l", mesh.endpoint, connect=False)
-        t0 = time.monotonic()
 
         def tracked():
             try:
                 return mesh.stats("tracker", "trk").counters.get("frames_tracked", 0)
             except AssertionError:
                 return 0
+        # Ready is not yet flowing: the first tracks follow the detector's first inference.
+        assert wait_for(lambda: tracked() > 0, 30, step=0.2)
+        before = tracked()
+        mesh.router.kill9()
+        time.sleep(1.0)
+        mesh.router = mesh.start("router2", "router", "-l", mesh.endpoint, connect=False)
+        t0 = time.monotonic()
         resumed = wait_for(lambda: tracked() > before + 10, 30, step=0.3)
         print(f"router restarted: clients reconnected and tracks resumed in {time.monotonic() - t0:.1f} s")
         assert resumed, "\n".join(p.log()[-1500:] for p in mesh.procs)
