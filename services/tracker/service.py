@@ -26,6 +26,9 @@ from shared.settings import CommonSettings, add_flags, doc, load
 
 FRAME_RING = 8
 """Frames held per camera for thumbnails: those newer than the detections being applied."""
+THUMBNAIL_WAIT_S = 0.5
+"""How long a 'new' event waits for its object's first thumbnail when that frame was missed
+(at start-up a camera may not yet route frames to us while the detector already does)."""
 
 
 class TrackerSettings(CommonSettings, kw_only=True, forbid_unknown_fields=True):
@@ -51,6 +54,7 @@ class CameraState:
     reorder: Reorderer
     labels: dict[int, str] = field(default_factory=dict)
     thumbs: dict[int, tuple[float, bytes]] = field(default_factory=dict)
+    held: deque = field(default_factory=deque)  # (deadline, event): events not yet published
     stream: str = ""
     end_of_stream_seq: int | None = None
     last_activity: float = 0.0
@@ -173,6 +177,8 @@ class TrackerService:
             for ready in state.reorder.pop_ready(now):
                 self._apply(state, ready)
                 applied += 1
+            if state.held:  # a held event's wait may be over with no new detections
+                self._publish_events(state, camera_id, [])
             self._maybe_end(camera_id, state, now)
         return applied
 
@@ -276,8 +282,17 @@ class TrackerService:
                     return
             state.thumbs[int(t.track_id)] = (float(t.score), jpeg_crop(image, t.box))
 
-    def _publish_events(self, state: CameraState, camera_id: str, events) -> None:
-        for ev in events:
+    def _publish_events(self, state: CameraState, camera_id: str, events, final: bool = False) -> None:
+        """Publish ``events`` in order; a 'new' one without a thumbnail yet holds back itself and
+        what follows it (event ids stay in order) until one exists or its wait is over."""
+        now = time.monotonic()
+        state.held.extend((now + THUMBNAIL_WAIT_S, ev) for ev in events)
+        while state.held:
+            deadline, ev = state.held[0]
+            if (not final and self.s.thumbnails and ev.kind == "new" and ev.track_id not in state.thumbs
+                    and now < deadline):
+                return
+            state.held.popleft()
             thumb = state.thumbs.get(ev.track_id, (0.0, b""))[1]
             if ev.kind == "end":
                 state.thumbs.pop(ev.track_id, None)
@@ -300,7 +315,7 @@ class TrackerService:
             return
         state.flushed = True
         out = state.tracker.flush()
-        self._publish_events(state, camera_id, state.events.flush(out, camera_id))
+        self._publish_events(state, camera_id, state.events.flush(out, camera_id), final=True)
         self._update_stats()
         self.svc.publish_status()
 
