@@ -4,6 +4,7 @@ Live flow: the newest frame per camera wins (older ones are counted as skipped).
 Lossless flow: the detector takes part in the camera's credit protocol (shared/credits.py):
 it only receives frames assigned to it, never more than its window, and asks for the next
 while it works on the current one, so it is never idle while frames wait.
+Either flow runs ``workers`` frames at once, each in its own thread on the one model.
 """
 from __future__ import annotations
 
