@@ -21,6 +21,7 @@ from typing import Literal
 import msgspec
 import zenoh
 
+from services.detector.layout import layout
 from services.supervisor import Child, Supervisor
 from services.up_cameras import CameraPlan, cameras
 from services.up_preflight import Problems, check_all
@@ -122,17 +123,9 @@ MODULES = {
 
 
 def detector_layout(mode: str, replicas: int) -> tuple[int, int]:
-    """(workers, threads) per detector, measured in bench/pipeline.py.
-
-    Live: one frame at a time. onnxruntime takes every core by default and busy-waits on them,
-    which beside the camera, tracker and monitor starves them (and itself): leave them a core.
-    Lossless: one single-threaded frame per core. Independent frames need no barrier across
-    cores after every layer, and a worker that loses its core to the camera holds no other up.
-    """
-    cpus = usable_cpus()
-    if mode == "lossless":
-        return max(1, cpus // replicas), 1
-    return 1, max(1, (cpus - 1) // replicas)
+    """(workers, threads) per detector beside the rest of the pipeline: the detector's own
+    layout rule (services/detector/layout.py, measured in bench/pipeline.py)."""
+    return layout(mode, replicas, usable_cpus(), beside_pipeline=True)
 
 
 def available(service: str) -> bool:

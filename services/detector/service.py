@@ -20,6 +20,7 @@ import numpy as np
 import zenoh
 from msgspec import Meta
 
+from services.detector.layout import layout
 from services.detector.localize import DepthLocalizer
 from services.detector.model import ModelError, load_model
 from services.detector.motion_gate import GateBook, GateConfig, skip_counter, skipped_detections
@@ -98,18 +99,13 @@ class DetectorSettings(CommonSettings, kw_only=True, forbid_unknown_fields=True)
 
 
 def workers_for(s: DetectorSettings) -> int:
-    """Lossless throughput: one frame per core, each run on one thread, beats one frame at a
-    time on every core (no per-layer barrier across cores; measured in bench/detector.py).
-    Live: one frame at a time on all cores gives the freshest result."""
-    if s.workers:
-        return s.workers
-    return min(usable_cpus(), 8) if s.flow == "lossless" else 1
+    """``--workers``, or the layout rule's for this flow (services/detector/layout.py)."""
+    return s.workers or layout(s.flow, 1, usable_cpus())[0]
 
 
 def threads_for(s: DetectorSettings) -> int | None:
-    """onnxruntime's own default for a single worker, else the cores shared among them."""
-    workers = workers_for(s)
-    return s.threads or (None if workers == 1 else max(1, usable_cpus() // workers))
+    """``--threads``, or the layout rule's for this flow; None: onnxruntime's own default."""
+    return s.threads or layout(s.flow, 1, usable_cpus(), workers=s.workers)[1] or None
 
 
 class DetectorService:
