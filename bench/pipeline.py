@@ -1,6 +1,6 @@
 """The four-process pipeline against a monolith doing the same work with the same parallelism.
 
-fps: ``visionmesh up --mode lossless --no-loop`` on the demo video, against bench/monolith.py in
+fps: ``visionmesh up --flow lossless --no-loop`` on the demo video, against bench/monolith.py in
 lossless mode: one process, no Zenoh, the same cores (cv2 decoding, the letterbox, the model
 and its decoding, the tracker's reorder window, ByteTracker, EventBuilder) with the same layout
 as ``up`` (a reader, a prepare thread, one single-threaded detector worker per core, the
@@ -26,19 +26,10 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from bench._procs import (
-    ChildWatch,
-    Proc,
-    camera_stats,
-    free_port,
-    http_json,
-    retry_port_clash,
-    visionmesh,
-    wait_for,
-)
-from bench.common import REPO, Row, assets_dir, interleaved, median, python, ratio_row
+from bench.common import REPO, ChildWatch, Row, assets_dir, camera_stats, http_json, interleaved, median, python, ratio_row
 from bench.monolith import SKIP
 from shared import messages as m
+from shared.procs import ManagedProcess, free_port, retry_port_clash, visionmesh, wait_for
 
 BENCH = "pipeline"
 POLL_S = 0.2
@@ -77,9 +68,9 @@ def run_pipeline(max_frames: int, log_dir: Path, *flags: str) -> dict:
     """A lossless finite run; fps from the monitor's frames_tracked polled against the clock."""
     port = free_port()
     summary = log_dir / f"summary-{port}.json"
-    extra = ["--mode", "lossless", "--no-loop", "--summary-json", str(summary), *flags]
+    extra = ["--flow", "lossless", "--no-loop", "--summary-json", str(summary), *flags]
     extra += ["--camera-args", f"--max-frames {max_frames}"] if max_frames else []
-    proc = Proc("up-lossless", up_argv(port, *extra), log_dir)
+    proc = ManagedProcess("up-lossless", up_argv(port, *extra), log_dir)
     watch = ChildWatch(proc.pid)
     polls: list[tuple[float, int, float]] = []  # (time, frames tracked, CPU s of all processes)
     try:
@@ -186,7 +177,7 @@ class Breakdown:
 def run_live(seconds: float, log_dir: Path) -> dict:
     """Live at the source's rate; the monitor's window is the measured span, after warm-up."""
     port = free_port()
-    proc = Proc("up-live", up_argv(port, "--monitor-args", f"--window-s {seconds:g}"), log_dir)
+    proc = ManagedProcess("up-live", up_argv(port, "--monitor-args", f"--window-s {seconds:g}"), log_dir)
     url = f"http://127.0.0.1:{port}/api/stats"
     watch = ChildWatch(proc.pid)
     breakdown = None
@@ -194,7 +185,8 @@ def run_live(seconds: float, log_dir: Path) -> dict:
         wait_for(
             lambda: camera_stats(http_json(url)).get("frames_tracked", 0) >= SKIP,
             90,
-            proc=proc,
+            0.2,
+            procs=[proc],
             what="tracks at the monitor",
         )
         watch.sample()

@@ -6,6 +6,7 @@ others, with multicast scouting off, so two ``up`` runs on one machine never see
 
 from __future__ import annotations
 
+import argparse
 import importlib.util
 import json
 import os
@@ -29,7 +30,7 @@ from services.up_report import status_line
 from services.up_report import verdict as _verdict
 from shared import messages as m
 from shared.keys import Keys
-from shared.procs import free_port, usable_cpus
+from shared.procs import endpoint_is_free, free_port, usable_cpus
 from shared.settings import (
     CAMERAS_ENTRY_ENV,
     ENV_PREFIX,
@@ -49,7 +50,8 @@ class UpSettings(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     ) = "demo"
     model: doc(str, "ONNX model; default: YOLOX-Nano from the asset cache") = ""
     assets: doc(str, "assets folder (models/, videos/) used instead of the download cache") = ""
-    mode: doc(Literal["live", "lossless"], "flow: live (newest frame wins) or lossless") = "live"
+    flow: doc(Literal["live", "lossless"], "live (newest frame wins) or lossless (every frame, once)") = "live"
+    mode: doc(Literal["live", "lossless"] | None, "deprecated: use --flow (the flow, where --flow is live)") = None
     loop: doc(bool, "start the source again at its end (--no-loop: the run ends with it)") = True
     fps: doc(float | None, "camera rate (default: the source's own; lossless: as fast as possible)") = None
     camera_id: doc(str, "camera id (several sources: cam0, cam1...)") = "cam0"
@@ -152,7 +154,7 @@ def plan(
         endpoint = problems.check(check_endpoint, s.ros2)
         if endpoint:
             cams = [msgspec.structs.replace(c, source=with_endpoint(c.source, endpoint)) for c in cams]
-    if s.motion and s.mode == "lossless":
+    if s.motion and s.flow == "lossless":
         problems.append("--motion gates live detection; a lossless run infers every frame")
     by_id = {c.camera_id: c for c in cams}
     instances = []
@@ -189,7 +191,7 @@ def plan(
         flags += _service_flags(service, s, cam)
         if state_dir and service in ("camera", "tracker"):
             flags += ["--state-dir", state_dir]
-        if service == "camera" and s.mode == "lossless" and "tracker" in wanted:
+        if service == "camera" and s.flow == "lossless" and "tracker" in wanted:
             flags += ["--retire-on", "tracker"]
         # In a finite run the camera's and the monitor's clean exits end it; crashes still restart.
         finite = service in ("camera", "monitor") and not s.loop
@@ -226,25 +228,25 @@ def _service_flags(service: str, s: UpSettings, cam: CameraPlan | None) -> list[
             "--source",
             cam.source,
             "--flow",
-            s.mode,
+            s.flow,
             "--loop" if s.loop else "--no-loop",
         ]
         flags += ["--fps", str(s.fps)] if s.fps is not None else []
         flags += ["--max-frames", str(s.max_frames)] if s.max_frames else []
-        flags += ["--no-consumer-timeout-s", str(s.no_consumer_timeout_s)] if s.mode == "lossless" else []
+        flags += ["--no-consumer-timeout-s", str(s.no_consumer_timeout_s)] if s.flow == "lossless" else []
         flags += _split(s.camera_args)
     elif service == "detector":
-        flags += ["--flow", s.mode]
+        flags += ["--flow", s.flow]
         flags += ["--model", s.model] if s.model else []
         flags += ["--assets", s.assets] if s.assets else []
-        workers, threads = detector_layout(s.mode, s.replicas)
+        workers, threads = detector_layout(s.flow, s.replicas)
         flags += ["--workers", str(s.workers or workers), "--threads", str(s.threads or threads)]
         flags += ["--score", str(s.score)] if s.score is not None else []
         flags += ["--motion-gate"] if s.motion else []
         flags += ["--classes", ",".join(s.classes)] if s.classes else []
         flags += _split(s.detector_args)
     elif service == "tracker":
-        flags += ["--flow", s.mode]  # lossless: wait for every seq, and never drop tracks
+        flags += ["--flow", s.flow]  # lossless: wait for every seq, and never drop tracks
         flags += _split(s.tracker_args)
     elif service == "motion":
         flags += _split(s.motion_args)
@@ -263,7 +265,20 @@ def _service_flags(service: str, s: UpSettings, cam: CameraPlan | None) -> list[
 
 
 def add_arguments(parser) -> None:
-    add_flags(parser, UpSettings)
+    add_flags(parser, UpSettings, skip=("mode",))
+    # Until the next release: --mode named the flow here (it is the Zenoh session mode elsewhere).
+    parser.add_argument("--mode", dest="mode", choices=["live", "lossless"], default=None, help=argparse.SUPPRESS)
+
+
+def up_settings(args) -> UpSettings:
+    """UpSettings from ``args``, the environment and the settings file; a deprecated ``mode``
+    (``--mode``, ``VISIONMESH_MODE``, a ``mode`` key) is the flow where the flow is left at live,
+    with a one-line note on stderr."""
+    s = load(UpSettings, "up", args, check_file=False)  # the file is checked with the rest
+    if s.mode is None:
+        return s
+    print("visionmesh up: --mode is deprecated, use --flow", file=sys.stderr, flush=True)
+    return msgspec.structs.replace(s, flow=s.mode if s.flow == "live" else s.flow, mode=None)
 
 
 class StopFlag:
@@ -290,14 +305,14 @@ class StopFlag:
 
 def main(args) -> int:
     settings_file = getattr(args, "settings", None) or os.environ.get(ENV_PREFIX + "SETTINGS", "")
-    s = load(UpSettings, "up", args, check_file=False)  # the file is checked with the rest
+    s = up_settings(args)
     try:
         keys = Keys(s.prefix)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     # Lossless: the camera's position and the tracker's checkpoints live here for the run, so
     # that either one restarted after a crash carries on instead of starting again.
-    state_dir = tempfile.mkdtemp(prefix="visionmesh-up-") if s.mode == "lossless" else ""
+    state_dir = tempfile.mkdtemp(prefix="visionmesh-up-") if s.flow == "lossless" else ""
     try:
         return _run(s, keys, state_dir, settings_file)
     finally:
@@ -318,7 +333,7 @@ def _run(s: UpSettings, keys: Keys, state_dir: str, settings_file: str) -> int:
     conf.insert_json5("mode", '"peer"')
     # The launcher's own session is the door for outside tools: a peer that connects to it
     # learns the children's loopback endpoints by gossip and talks to them directly.
-    listen = [f"tcp/127.0.0.1:{up_port}"] + ([s.listen] if s.listen and _port_free(s.listen) else [])
+    listen = [f"tcp/127.0.0.1:{up_port}"] + ([s.listen] if s.listen and endpoint_is_free(s.listen) else [])
     conf.insert_json5("listen/endpoints", json.dumps(listen))
     conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{p}" for n, p in ports.items() if n != "up"]))
     conf.insert_json5("scouting/multicast/enabled", "false")
@@ -391,21 +406,9 @@ def _run(s: UpSettings, keys: Keys, state_dir: str, settings_file: str) -> int:
     return code
 
 
-def _port_free(endpoint: str) -> bool:
-    import socket
-
-    host, _, port = endpoint.partition("/")[2].rpartition(":")
-    try:
-        with socket.socket() as sock:
-            sock.bind((host.strip("[]"), int(port)))
-        return True
-    except (OSError, ValueError):
-        return False
-
-
 def _free_http(s: UpSettings) -> UpSettings:
     """A taken HTTP port falls back to a free one, and says so."""
-    if not s.http or "monitor" not in s.services or _port_free(f"tcp/{s.http}"):
+    if not s.http or "monitor" not in s.services or endpoint_is_free(s.http):
         return s
     host = s.http.rpartition(":")[0] or "127.0.0.1"
     moved = f"{host}:{free_port()}"

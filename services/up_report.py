@@ -27,7 +27,7 @@ def status_line(stats: dict) -> str:
 def verdict(s, summary_path: str, camera_ids: list[str] = ()) -> int:
     """Lossless: 0 only when every frame was detected and tracked and every object ended;
     otherwise 1, after saying what was lost."""
-    if s.mode != "lossless" or not summary_path:
+    if s.flow != "lossless" or not summary_path:
         return 0
     try:
         summary = json.loads(Path(summary_path).read_text())

@@ -53,7 +53,7 @@ log_level = "warning"        # top level: every service that has this setting
 prefix = "site"
 
 [up]                         # visionmesh up's own settings
-mode = "lossless"
+flow = "lossless"
 loop = false
 
 [camera]                     # every camera

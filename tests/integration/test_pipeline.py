@@ -39,7 +39,7 @@ def test_lossless_run_of_the_demo_video(shared_data, tmp_path):
         "up",
         visionmesh(
             "up",
-            "--mode",
+            "--flow",
             "lossless",
             "--no-loop",
             "--source",

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import json
+import subprocess
 import threading
 import time
 
+import msgspec
 import zenoh
 
 from shared import messages as m
@@ -105,7 +107,7 @@ def test_two_sources_lossless_verdict_covers_both(shared_data, tmp_path):
         "up",
         visionmesh(
             "up",
-            "--mode",
+            "--flow",
             "lossless",
             "--no-loop",
             "--max-frames",
@@ -213,3 +215,44 @@ def wait_listening(up, port: int, timeout: float = 30.0) -> int:
         except OSError:
             time.sleep(0.2)
     raise AssertionError(f"up not listening on {port}: {up.log()[-3000:]}")
+
+
+def _up_settings(argv: list[str]):
+    from services import launcher
+    from shared.settings import new_parser
+
+    parser = new_parser("visionmesh up", "up")
+    launcher.add_arguments(parser)
+    return launcher.up_settings(parser.parse_args(argv))
+
+
+def test_deprecated_mode_is_the_flow_for_one_release(tmp_path, capsys, monkeypatch):
+    """`up --mode lossless` and a settings file's `mode = "lossless"` still set the flow, each
+    with one line on stderr; --flow gives none, and the children get the flow as --flow."""
+    from services.launcher import plan
+
+    monkeypatch.delenv("VISIONMESH_SETTINGS", raising=False)
+    note = "visionmesh up: --mode is deprecated, use --flow\n"
+    settings = tmp_path / "vm.toml"
+    settings.write_text('[up]\nmode = "lossless"\n')
+    for argv in (["--mode", "lossless"], ["--settings", str(settings)]):
+        s = _up_settings(argv)
+        assert (s.flow, s.mode, capsys.readouterr().err) == ("lossless", None, note), argv
+        tracker = plan(msgspec.structs.replace(s, services=["tracker"]))[0][0]
+        assert tracker.argv[tracker.argv.index("--flow") + 1] == "lossless"
+    assert (_up_settings(["--flow", "lossless"]).flow, capsys.readouterr().err) == ("lossless", "")
+    assert _up_settings(["--flow", "lossless", "--mode", "live"]).flow == "lossless"
+
+
+def test_deprecated_mode_through_the_command(shared_data, tmp_path):
+    """The real command: `--mode lossless` reaches the checks as the lossless flow (which --motion
+    refuses), after the deprecation note; exit 2 before anything starts."""
+    argv = ["up", "--mode", "lossless", "--motion", "--source", "synthetic", "--assets", str(shared_data)]
+    result = subprocess.run(
+        visionmesh(*argv, "--http", "", "--quiet"), capture_output=True, text=True, timeout=60, check=False
+    )
+    assert result.returncode == 2, result.stderr[-2000:]
+    assert result.stderr.splitlines() == [
+        "visionmesh up: --mode is deprecated, use --flow",
+        "visionmesh up: error: --motion gates live detection; a lossless run infers every frame",
+    ], result.stderr[-2000:]

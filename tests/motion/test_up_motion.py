@@ -25,4 +25,4 @@ def test_up_motion_starts_the_stage_and_gates_the_detectors(shared_data):
 def test_up_motion_is_live_only(shared_data):
     source = str(shared_data / "videos" / "one-by-one-person-detection.mp4")
     with pytest.raises(UsageError, match="lossless"):
-        plan(msgspec.convert({"source": source, "motion": True, "mode": "lossless"}, UpSettings))
+        plan(msgspec.convert({"source": source, "motion": True, "flow": "lossless"}, UpSettings))

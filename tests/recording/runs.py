@@ -77,7 +77,7 @@ def lossless_up(
             "up",
             visionmesh(
                 "up",
-                "--mode",
+                "--flow",
                 "lossless",
                 "--no-loop",
                 "--source",

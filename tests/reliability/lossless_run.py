@@ -84,7 +84,7 @@ def demo_up(shared_data: Path, *extra: str) -> list[str]:
         str(shared_data / VIDEO),
         "--assets",
         str(shared_data),
-        "--mode",
+        "--flow",
         "lossless",
         "--no-loop",
         "--http",

@@ -203,6 +203,7 @@ CASES = [
         "invalid setting events_log: cannot write",
     ),
     ("up, fps 1e-300", (*UP, "--fps", "1e-300"), "invalid setting fps: 1e-300"),
+    ("up, bad flow", (*UP, "--flow", "bogus"), "argument --flow: invalid choice: 'bogus'"),
 ]
 
 

@@ -149,7 +149,7 @@ def test_up_without_a_detector_exits_1_and_says_why(shared_data, tmp_path):
             "up",
             "--source",
             "synthetic",
-            "--mode",
+            "--flow",
             "lossless",
             "--no-loop",
             "--camera-args",

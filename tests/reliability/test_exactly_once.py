@@ -1,6 +1,6 @@
 """Lossless means exactly once, whatever single service is killed -9, at any moment.
 
-Each run is the whole demo video through `visionmesh up --mode lossless --no-loop`, with one
+Each run is the whole demo video through `visionmesh up --flow lossless --no-loop`, with one
 child killed -9 early, midway or near the end (twice for detector replicas, each in turn), and
 must end as if nothing happened: every frame detected, tracked and counted once, six persons,
 one new and one end per object, event ids without gaps, and `up` exiting 0.
