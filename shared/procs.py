@@ -34,18 +34,31 @@ def free_port() -> int:
     """
     low, high = _ephemeral_ports()
     ranges = [(r0, r1) for r0, r1 in ((20000, low - 1), (high + 1, 65535)) if r1 > r0]
-    for _ in range(100):
-        r0, r1 = random.choice(ranges) if ranges else (0, 0)
-        port = random.randint(r0, r1) if ranges else 0
-        with socket.socket() as s:
-            try:
-                s.bind(("127.0.0.1", port))
-            except OSError:
-                continue
-            return s.getsockname()[1]
+    for _ in range(100 if ranges else 0):
+        port = random.randint(*random.choice(ranges))
+        if port_is_free(port):
+            return port
     with socket.socket() as s:  # everything outside taken: any free one
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def port_is_free(port: int, host: str = "127.0.0.1") -> bool:
+    """True when a TCP socket can bind ``host:port`` right now: nothing listens there or holds it.
+    ``host`` may be bracketed (``[::1]``) as in an endpoint; ``""`` is every interface."""
+    host = host.strip("[]")
+    with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as s:
+        try:
+            s.bind((host, port))
+        except (OSError, OverflowError):  # taken, not an address here, or a port past 65535
+            return False
+        return True
+
+
+def endpoint_is_free(endpoint: str) -> bool:
+    """``port_is_free`` for ``tcp/HOST:PORT`` (or ``HOST:PORT``); False where it names no port."""
+    host, _, port = endpoint.split("#", 1)[0].split("?", 1)[0].rpartition("/")[2].rpartition(":")
+    return port.isdigit() and port_is_free(int(port), host)
 
 
 def usable_cpus() -> int:
@@ -78,14 +91,42 @@ def spawn(argv: list[str], env: dict | None = None, **popen_args) -> subprocess.
     )
 
 
-def wait_for(predicate, timeout: float, step: float = 0.05):
-    """Call ``predicate`` until it returns something true (returned) or ``timeout`` passes (None)."""
+def wait_for(predicate, timeout: float, step: float = 0.05, *, what: str = "", procs: tuple | list = ()):
+    """Call ``predicate`` every ``step`` s until it returns something true, and return that.
+
+    Once ``timeout`` passes: None, or with ``what`` (what is awaited, "the router") a RuntimeError.
+    ``procs`` (ManagedProcess) are the children the wait depends on: RuntimeError as soon as one
+    of them exits. Either error ends with the tails of their logs."""
     deadline = time.monotonic() + timeout
     while True:
         value = predicate()
-        if value or time.monotonic() >= deadline:
-            return value or None
+        if value:
+            return value
+        for proc in procs:
+            if not proc.alive():
+                raise RuntimeError(
+                    f"{proc.name} exited with {proc.popen.returncode} before {what or 'the condition'}:\n"
+                    + proc.log_tail()
+                )
+        if time.monotonic() >= deadline:
+            if what:
+                tails = "".join(f"\n--- {p.name}\n{p.log_tail()}" for p in procs)
+                raise RuntimeError(f"no {what} within {timeout:g} s{tails}")
+            return None
         time.sleep(step)
+
+
+def retry_port_clash(fn, tries: int = 3):
+    """``fn()``, run again when a child lost its free port to another process between the choice
+    and the bind (a RuntimeError that says "address already in use", as wait_for's do with the
+    child's log)."""
+    for attempt in range(tries):
+        try:
+            return fn()
+        except RuntimeError as exc:
+            if "address already in use" not in str(exc).lower() or attempt == tries - 1:
+                raise
+            print("   a port was taken between choosing and binding it; again", file=sys.stderr)
 
 
 def visionmesh(*args: str) -> list[str]:
@@ -144,3 +185,9 @@ class ManagedProcess:
                 self.popen.wait(5)
         self._log.close()
         return self.popen.returncode
+
+
+def stop_all(procs: list[ManagedProcess], timeout: float = 5.0) -> None:
+    """Stop each of ``procs`` by its PID, the last started first."""
+    for proc in reversed(procs):
+        proc.stop(timeout)

@@ -11,7 +11,7 @@ import time
 import psutil
 import pytest
 
-from shared.procs import ManagedProcess, free_port, visionmesh
+from shared.procs import ManagedProcess, free_port, port_is_free, visionmesh
 
 ZENOH_SCOUTING_PORT = 7446
 
@@ -46,15 +46,6 @@ def _started(proc: ManagedProcess, timeout: float = 20.0) -> None:
         time.sleep(0.1)
 
 
-def _port_free(port: int) -> bool:
-    with socket.socket() as s:
-        try:
-            s.bind(("127.0.0.1", port))
-            return True
-        except OSError:
-            return False
-
-
 def _run(tmp_path, name: str, *args: str) -> ManagedProcess:
     proc = ManagedProcess(name, visionmesh(*args), tmp_path)
     _started(proc)
@@ -78,7 +69,7 @@ def test_default_camera_and_monitor_listen_on_loopback_only(tmp_path):
 
 
 def test_default_router_listens_on_loopback_only(tmp_path):
-    if not _port_free(7447):
+    if not port_is_free(7447):
         pytest.skip("port 7447 is taken here (another router or up): the default cannot bind")
     router = _run(tmp_path, "router", "router")
     try:
