@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import msgspec
 
-from services.up_preflight import Problems, resolve_asset
+from services.up_preflight import Problems
+from shared import assets
 from shared.settings import read_toml
 
 
@@ -36,8 +37,7 @@ def cameras(s, settings_file: str, problems: Problems) -> list[CameraPlan]:
         specs = [(cid, src, None) for cid, src in zip(ids, sources)]
     out = []
     for camera_id, source, entry in specs:
-        if source == "demo":
-            source = problems.check(resolve_asset, "demo_video", s.assets) or source
+        source = problems.check(assets.resolve_source, source, s.assets) or source
         out.append(CameraPlan(camera_id, source, entry))
     seen = [c.camera_id for c in out]
     if len(set(seen)) != len(seen):

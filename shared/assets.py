@@ -51,9 +51,19 @@ def cache_dir() -> Path:
     return Path(base)
 
 
-def override_dir(assets: str | None = None) -> Path | None:
+CHECKOUT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+"""Where the tests and benchmarks find their material without ``$VISIONMESH_ASSETS``: the
+``shared/data`` folder beside this checkout."""
+
+
+def override_dir(assets: str | None = None, beside_checkout: bool = False) -> Path | None:
+    """The assets folder to use instead of the cache, as an absolute path: ``assets`` (``--assets
+    DIR``), else ``$VISIONMESH_ASSETS``, else with ``beside_checkout`` (the tests, the benchmarks)
+    ``CHECKOUT_DATA``; None where there is none (the services then use the cache)."""
     value = assets or os.environ.get("VISIONMESH_ASSETS")
-    return Path(value).expanduser() if value else None
+    if value:
+        return Path(value).expanduser().resolve()
+    return CHECKOUT_DATA if beside_checkout else None
 
 
 def resolve(name: str, assets: str | None = None, download: bool = True) -> Path:
@@ -82,6 +92,11 @@ def resolve(name: str, assets: str | None = None, download: bool = True) -> Path
     except UsageError as exc:
         raise UsageError(f"{mismatch}; {exc}" if mismatch else str(exc)) from None
     return path
+
+
+def resolve_source(source: str, assets: str | None = None) -> str:
+    """A camera source as given, except ``demo``: the demo video's local path (fetched if needed)."""
+    return str(resolve("demo_video", assets or None)) if source == "demo" else source
 
 
 def sha256_of(path: Path) -> str:

@@ -110,7 +110,7 @@ def validate(s: CameraSettings) -> None:
 
 
 def source_spec(s: CameraSettings) -> str:
-    return str(assets.resolve("demo_video", s.assets or None)) if s.source == "demo" else s.source
+    return assets.resolve_source(s.source, s.assets)
 
 
 class Camera:
