@@ -53,6 +53,19 @@ def default_instance(kind: str) -> str:
     return f"{kind}-{host}-{os.getpid()}"
 
 
+def about_frame(frame: m.Frame) -> dict:
+    """The fields a result about ``frame`` copies from it (Detections, Motion): its camera run,
+    seq and stamp, and the image size that the result's boxes are in."""
+    return {
+        "camera_id": frame.camera_id,
+        "seq": frame.seq,
+        "stamp_ns": frame.stamp_ns,
+        "stream": frame.stream,
+        "width": frame.width,
+        "height": frame.height,
+    }
+
+
 def declare_publisher(
     session: zenoh.Session, key: str, msg_type: type[m.Message], *, lossless: bool = False, express: bool = False
 ) -> zenoh.Publisher:

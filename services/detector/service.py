@@ -32,7 +32,7 @@ from shared.frames import frame_image
 from shared.handlers import LatestPerKey, ReplicaSet
 from shared.procs import usable_cpus
 from shared.rates import RateWindow
-from shared.service import Service, serve
+from shared.service import Service, about_frame, serve
 from shared.settings import CommonSettings, UsageError, add_flags, doc, load
 
 UnitFloat = Annotated[float, Meta(ge=0, le=1)]
@@ -460,12 +460,7 @@ class DetectorService:
         postprocess_ms: float,
     ) -> None:
         msg = m.Detections(
-            camera_id=frame.camera_id,
-            seq=frame.seq,
-            stamp_ns=frame.stamp_ns,
-            stream=frame.stream,
-            width=frame.width,
-            height=frame.height,
+            **about_frame(frame),
             model=self.detector.name,
             instance=self.svc.instance,
             preprocess_ms=preprocess_ms,

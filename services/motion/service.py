@@ -21,7 +21,7 @@ from services.motion.filters import FilterChain, parse_chain
 from shared import messages as m
 from shared.frames import frame_image
 from shared.handlers import LatestPerKey
-from shared.service import Service, serve
+from shared.service import Service, about_frame, serve
 from shared.settings import CommonSettings, UsageError, add_flags, doc, load
 
 
@@ -143,12 +143,7 @@ class MotionService:
         motion_ms = (time.perf_counter() - t0) * 1e3
         self.motion_ms.append(motion_ms)
         msg = m.Motion(
-            camera_id=frame.camera_id,
-            seq=frame.seq,
-            stamp_ns=frame.stamp_ns,
-            stream=frame.stream,
-            width=frame.width,
-            height=frame.height,
+            **about_frame(frame),
             boxes=result.boxes.tolist(),
             moving_fraction=min(1.0, result.moving_fraction),
             edge_density=result.edge_density,
