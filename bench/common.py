@@ -1,4 +1,5 @@
-"""What every benchmark shares: result rows, interleaved repetitions, medians, machine info.
+"""What every benchmark shares: result rows, interleaved repetitions, medians, machine info, the
+assets folder, and the CPU time and memory of the processes it measures.
 
 Every figure is measured side by side with its anchor in the same run: the two alternate, rep
 after rep, and the median of each is compared. On a noisy shared machine the ratio is what
@@ -7,14 +8,20 @@ means something, not the absolute times.
 
 from __future__ import annotations
 
+import json
 import os
 import platform
 import statistics
 import subprocess
 import sys
+import urllib.request
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+
+import psutil
+
+from shared.assets import override_dir
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -111,8 +118,7 @@ def machine() -> dict:
 
 def assets_dir() -> Path:
     """The test material: $VISIONMESH_ASSETS or ../shared/data beside the checkout."""
-    env = os.environ.get("VISIONMESH_ASSETS")
-    path = Path(env) if env else REPO.parent / "shared" / "data"
+    path = override_dir(beside_checkout=True)
     if not (path / "models").is_dir():  # one line, not a traceback per bench
         raise SystemExit(
             f"python -m bench: no assets folder at {path} (expected models/ and videos/"
@@ -130,3 +136,72 @@ def peak_rss_mb(pid: int) -> float | None:
     except OSError:
         return None
     return None
+
+
+def instance_of(cmdline: list[str]) -> str | None:
+    return cmdline[cmdline.index("--instance") + 1] if "--instance" in cmdline[:-1] else None
+
+
+class ChildWatch:
+    """CPU time (user + system) and peak RSS of a process and its children, by ``--instance``.
+
+    Call ``sample()`` while they run: a child's figures are lost once it exits, so the last
+    values read before that are the ones kept. A child restarted under the same instance
+    name starts its CPU time again.
+    """
+
+    def __init__(self, parent_pid: int, parent_name: str = "launcher"):
+        self.parent = psutil.Process(parent_pid)
+        self.parent_name = parent_name
+        self.procs: dict[str, psutil.Process] = {}
+        self.cpu_s: dict[str, float] = {}
+        self.peak_rss_mb: dict[str, float] = {}
+        self.rss_mb: dict[str, float] = {}
+
+    def sample(self) -> None:
+        try:
+            for child in self.parent.children():
+                if child.pid not in (p.pid for p in self.procs.values()):
+                    try:
+                        name = instance_of(child.cmdline())
+                    except psutil.Error:
+                        continue
+                    if name is not None:
+                        self.procs[name] = child
+        except psutil.Error:
+            pass
+        for name, proc in [(self.parent_name, self.parent), *self.procs.items()]:
+            try:
+                with proc.oneshot():
+                    t = proc.cpu_times()
+                    rss = proc.memory_info().rss / 2**20
+                peak = peak_rss_mb(proc.pid)
+            except psutil.Error:
+                continue
+            self.cpu_s[name] = t.user + t.system
+            self.rss_mb[name] = rss
+            if peak is not None:
+                self.peak_rss_mb[name] = peak
+
+    def kill_leftovers(self) -> None:
+        """SIGKILL children that outlived their parent (psutil checks the PID was not reused)."""
+        for proc in self.procs.values():
+            try:
+                if proc.is_running():
+                    proc.kill()
+                    proc.wait(5)
+            except psutil.Error:
+                pass
+
+
+def http_json(url: str, timeout: float = 2.0) -> dict | None:
+    try:
+        with urllib.request.urlopen(url, timeout=timeout) as resp:
+            return json.loads(resp.read())
+    except (OSError, ValueError):
+        return None
+
+
+def camera_stats(stats: dict | None, camera_id: str = "cam0") -> dict:
+    """One camera's part of the monitor's ``/api/stats`` (empty where there is none yet)."""
+    return ((stats or {}).get("cameras") or {}).get(camera_id) or {}

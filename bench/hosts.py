@@ -16,8 +16,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from bench._procs import Proc, stop_all, visionmesh, wait_for
 from bench.common import Row, assets_dir, median
+from shared.procs import ManagedProcess, stop_all, visionmesh, wait_for
 
 BENCH = "scale"
 HOSTS = ["router", "camera", "det-a", "det-b", "tracking"]
@@ -43,14 +43,14 @@ def measure(frames: int, log_dir: Path) -> dict:
     """One lossless run of ``frames`` frames; bytes sent and received per frame, per host."""
     from tests.deploy.netns import Hosts, observer_argv
 
-    procs: list[Proc] = []
+    procs: list[ManagedProcess] = []
     with Hosts(HOSTS) as hosts:
         router = f"tcp/{hosts.address('router')}:7447"
         flags = ["--no-multicast-scouting", "--no-shm", "--log-level", "warning"]
 
-        def start(host: str, name: str, *args: str, connect: bool = True) -> Proc:
+        def start(host: str, name: str, *args: str, connect: bool = True) -> ManagedProcess:
             argv = visionmesh(*args, *flags, *(["-e", router] if connect else []))
-            procs.append(Proc(name, hosts.run_in(host, argv), log_dir))
+            procs.append(ManagedProcess(name, hosts.run_in(host, argv), log_dir))
             return procs[-1]
 
         try:
@@ -58,7 +58,7 @@ def measure(frames: int, log_dir: Path) -> dict:
             ready, result = log_dir / "ready.json", log_dir / "result.json"
             ready.unlink(missing_ok=True)
             procs.append(
-                Proc(
+                ManagedProcess(
                     "observer",
                     hosts.run_in(
                         "tracking",
@@ -84,7 +84,7 @@ def measure(frames: int, log_dir: Path) -> dict:
                     "--assets",
                     str(assets_dir()),
                 )
-            wait_for(ready.exists, 90, proc=procs[1], what="two detectors and the tracker")
+            wait_for(ready.exists, 90, 0.2, procs=[procs[1]], what="two detectors and the tracker")
             before = {h: hosts.traffic(h) for h in HOSTS}
             camera = start(
                 "camera",

@@ -25,8 +25,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from bench._procs import ChildWatch, Proc, free_port, visionmesh, wait_for
-from bench.common import Row, assets_dir, interleaved, median
+from bench.common import ChildWatch, Row, assets_dir, interleaved, median
+from shared.procs import ManagedProcess, free_port, visionmesh, wait_for
 
 VIDEO = "videos/one-by-one-person-detection.mp4"
 FPS = 10
@@ -74,7 +74,7 @@ def _detector_cpu(folder: Path, gated: bool, seconds: float, logs: Path) -> dict
         "--log-level",
         "warning",
     )
-    up = Proc("up-gated" if gated else "up-ungated", argv + (["--motion"] if gated else []), logs)
+    up = ManagedProcess("up-gated" if gated else "up-ungated", argv + (["--motion"] if gated else []), logs)
     watch = ChildWatch(up.pid, "up")
     try:
 
@@ -82,7 +82,7 @@ def _detector_cpu(folder: Path, gated: bool, seconds: float, logs: Path) -> dict
             watch.sample()
             return "cam0" in watch.cpu_s and "detector-0" in watch.cpu_s
 
-        wait_for(camera_running, 120, proc=up, what="the camera")
+        wait_for(camera_running, 120, 0.2, procs=[up], what="the camera")
         time.sleep(3.0)  # past the start: the model is loaded, the background seeded
         watch.sample()
         t0, start = time.monotonic(), dict(watch.cpu_s)

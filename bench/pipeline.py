@@ -26,7 +26,18 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from bench.common import REPO, ChildWatch, Row, assets_dir, camera_stats, http_json, interleaved, median, python, ratio_row
+from bench.common import (
+    REPO,
+    ChildWatch,
+    Row,
+    assets_dir,
+    camera_stats,
+    http_json,
+    interleaved,
+    median,
+    python,
+    ratio_row,
+)
 from bench.monolith import SKIP
 from shared import messages as m
 from shared.procs import ManagedProcess, free_port, retry_port_clash, visionmesh, wait_for

@@ -32,9 +32,9 @@ from pathlib import Path
 import psutil
 import zenoh
 
-from bench._procs import Proc, free_port, visionmesh
 from bench.common import Row, assets_dir
 from shared import messages as m
+from shared.procs import ManagedProcess, free_port, visionmesh, wait_for
 
 VIDEO = "videos/one-by-one-person-detection.mp4"
 COUNTER = """
@@ -66,15 +66,7 @@ def _published(session: zenoh.Session) -> int:
     return status.counters.get("frames_published", 0) if status else 0
 
 
-def _wait(condition, timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while not condition():
-        if time.monotonic() > deadline:
-            raise RuntimeError(f"timed out waiting for {what}")
-        time.sleep(0.1)
-
-
-def _cpu(proc: Proc) -> float:
+def _cpu(proc: ManagedProcess) -> float:
     t = psutil.Process(proc.pid).cpu_times()
     return t.user + t.system
 
@@ -93,22 +85,22 @@ def run(quick: bool = False) -> list[Row]:
     door = f"tcp/127.0.0.1:{free_port()}"
     common = ("--no-multicast-scouting", "--log-level", "warning")
     out = tmp / "bench.mcap"
-    procs: list[Proc] = []
+    procs: list[ManagedProcess] = []
     conf = zenoh.Config()
     conf.insert_json5("connect/endpoints", f'["{door}"]')
     conf.insert_json5("scouting/multicast/enabled", "false")
     try:
-        recorder = Proc(
+        recorder = ManagedProcess(
             "record",
             visionmesh("record", str(out), "vm/cam0/**", "--images", "jpeg", "--instance", "rec", "-l", door, *common),
             tmp,
         )
         procs.append(recorder)
         with zenoh.open(conf) as session:
-            _wait(lambda: _stats(session, "tool", "rec") is not None, 30, "the recorder")
-            counter = Proc("counter", [sys.executable, "-c", COUNTER % door, str(tmp / "seqs.json")], tmp)
+            wait_for(lambda: _stats(session, "tool", "rec") is not None, 30, 0.1, procs=[recorder], what="the recorder")
+            counter = ManagedProcess("counter", [sys.executable, "-c", COUNTER % door, str(tmp / "seqs.json")], tmp)
             procs.append(counter)
-            camera = Proc(
+            camera = ManagedProcess(
                 "camera",
                 visionmesh(
                     "camera",
@@ -127,7 +119,7 @@ def run(quick: bool = False) -> list[Row]:
                 tmp,
             )
             procs.append(camera)
-            _wait(lambda: _published(session) > 30, 30, "frames")
+            wait_for(lambda: _published(session) > 30, 30, 0.1, procs=[camera], what="frames")
             time.sleep(1.0)
             cpu0 = {p.name: _cpu(p) for p in (recorder, counter)}
             t0 = time.monotonic()

@@ -29,7 +29,7 @@ from bench.common import Row, interleaved, median, python
 from services.ros2 import wire
 from shared import messages as m
 from shared import rosmsg
-from shared.procs import ManagedProcess, free_port, visionmesh
+from shared.procs import ManagedProcess, free_port, visionmesh, wait_for
 
 RELAY_IN, RELAY_OUT = "bench/relay/in", "bench/relay/out"
 CORE_TICKS = os.sysconf("SC_CLK_TCK")
@@ -122,20 +122,19 @@ class Setup:
         )
         self.relay = ManagedProcess("relay", [python(), "-m", "bench.ros2", "relay", "-e", self.endpoint], tmp)
         token = "vm/svc/bridge/ros2-bench"
-        self._wait(lambda: any(r.ok for r in self.session.liveliness().get(token, timeout=1)), "the bridge")
-        self._wait(lambda: "ready" in self.relay.log(), "the relay")
+        procs = [self.bridge, self.relay]
+        wait_for(
+            lambda: any(r.ok for r in self.session.liveliness().get(token, timeout=1)),
+            30,
+            0.1,
+            procs=procs,
+            what="the bridge",
+        )
+        wait_for(lambda: "ready" in self.relay.log(), 30, 0.1, procs=procs, what="the relay")
         h = wire.hash_field("jazzy", rosmsg.type_hash(rosmsg.DETECTION2D_ARRAY))
         self.det_key = wire.data_key("rmw_zenoh", 0, "/cam0/detections", rosmsg.DETECTION2D_ARRAY, h)
         h = wire.hash_field("jazzy", rosmsg.type_hash(rosmsg.IMAGE))
         self.image_key = wire.data_key("rmw_zenoh", 0, "/cam0/image_raw", rosmsg.IMAGE, h)
-
-    def _wait(self, cond, what: str, timeout: float = 30.0) -> None:
-        deadline = time.monotonic() + timeout
-        while not cond():
-            if time.monotonic() > deadline:
-                logs = self.bridge.log()[-2000:] + self.relay.log()[-2000:]
-                raise RuntimeError(f"{what} not ready:\n{logs}")
-            time.sleep(0.1)
 
     def close(self) -> None:
         self.bridge.stop()

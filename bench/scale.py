@@ -28,16 +28,9 @@ import numpy as np
 import zenoh
 
 from bench import hosts
-from bench._procs import (
-    Proc,
-    free_port,
-    retry_port_clash,
-    stop_all,
-    visionmesh,
-    wait_for,
-)
 from bench.common import Row, assets_dir, interleaved, median
 from shared import messages as m
+from shared.procs import ManagedProcess, free_port, retry_port_clash, stop_all, visionmesh, wait_for
 
 BENCH = "scale"
 FPS = 15
@@ -84,7 +77,7 @@ class Mesh:
     def __init__(self, log_dir: Path):
         self.log_dir = log_dir
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
-        self.router = Proc(
+        self.router = ManagedProcess(
             "router",
             visionmesh("router", "-l", self.endpoint, "--no-multicast-scouting", "--prefix", "benchrouter"),
             log_dir,
@@ -93,7 +86,7 @@ class Mesh:
         conf.insert_json5("mode", '"client"')
         conf.insert_json5("connect/endpoints", json.dumps([self.endpoint]))
         conf.insert_json5("scouting/multicast/enabled", "false")
-        self.session = wait_for(lambda: self._open(conf), 20, proc=self.router, what="router session")
+        self.session = wait_for(lambda: self._open(conf), 20, 0.2, procs=[self.router], what="router session")
 
     @staticmethod
     def _open(conf):
@@ -115,13 +108,15 @@ def measure(mesh: Mesh, cams: int, replicas: int, seconds: float) -> dict:
     common = ["--prefix", prefix, "-e", mesh.endpoint, "--no-multicast-scouting"]
     counter = Counter()
     sub = mesh.session.declare_subscriber(f"{prefix}/*/detections", counter)
-    procs: list[Proc] = []
+    procs: list[ManagedProcess] = []
     tag = f"{prefix}-{cams}x{replicas}"
     try:
-        procs.append(Proc(f"{tag}-tracker", visionmesh("tracker", "--instance", "tracker", *common), mesh.log_dir))
+        procs.append(
+            ManagedProcess(f"{tag}-tracker", visionmesh("tracker", "--instance", "tracker", *common), mesh.log_dir)
+        )
         for i in range(replicas):
             procs.append(
-                Proc(
+                ManagedProcess(
                     f"{tag}-detector-{i}",
                     visionmesh(
                         "detector",
@@ -139,12 +134,13 @@ def measure(mesh: Mesh, cams: int, replicas: int, seconds: float) -> dict:
         wait_for(
             lambda: mesh.live(prefix, "detector") == replicas and mesh.live(prefix, "tracker") == 1,
             90,
-            proc=procs[-1],
+            0.2,
+            procs=[procs[-1]],
             what="detectors and tracker ready",
         )
         for c in range(cams):
             procs.append(
-                Proc(
+                ManagedProcess(
                     f"{tag}-cam{c}",
                     visionmesh(
                         "camera",
@@ -161,7 +157,7 @@ def measure(mesh: Mesh, cams: int, replicas: int, seconds: float) -> dict:
                     mesh.log_dir,
                 )
             )
-        wait_for(lambda: len(counter.seen_any) == cams, 60, proc=procs[-1], what="detections from every camera")
+        wait_for(lambda: len(counter.seen_any) == cams, 60, 0.2, procs=[procs[-1]], what="detections from every camera")
         time.sleep(2.0)  # replicas settle their split, queues reach their steady state
         with counter.lock:
             counter.on = True

@@ -21,15 +21,15 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from bench._procs import ChildWatch, Proc, camera_stats, free_port, http_json, retry_port_clash, wait_for  # noqa: E402
-from bench.common import REPO, machine  # noqa: E402
+from bench.common import REPO, ChildWatch, camera_stats, http_json, machine  # noqa: E402
 from bench.pipeline import up_argv  # noqa: E402
 from services.monitor.stats import STAGES  # noqa: E402
+from shared.procs import ManagedProcess, free_port, retry_port_clash, wait_for  # noqa: E402
 
 
 def sample_loop(duration: float, interval: float, log_dir: Path) -> list[dict]:
     port = free_port()
-    proc = Proc("up-soak", up_argv(port, "--monitor-args", f"--window-s {interval:g}"), log_dir)
+    proc = ManagedProcess("up-soak", up_argv(port, "--monitor-args", f"--window-s {interval:g}"), log_dir)
     url = f"http://127.0.0.1:{port}/api/stats"
     watch = ChildWatch(proc.pid)
     samples = []
@@ -37,7 +37,8 @@ def sample_loop(duration: float, interval: float, log_dir: Path) -> list[dict]:
         wait_for(
             lambda: camera_stats(http_json(url)).get("frames_tracked", 0) > 0,
             90,
-            proc=proc,
+            0.2,
+            procs=[proc],
             what="tracks at the monitor",
         )
         started = time.monotonic()

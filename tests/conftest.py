@@ -2,24 +2,20 @@
 
 from __future__ import annotations
 
-import os
 import shutil
 from pathlib import Path
 
 import pytest
 
+from shared.assets import override_dir
+
 REPO = Path(__file__).resolve().parents[1]
-
-
-def _shared_data() -> Path:
-    env = os.environ.get("VISIONMESH_ASSETS")
-    return Path(env).resolve() if env else (REPO.parent / "shared" / "data").resolve()
 
 
 @pytest.fixture(scope="session")
 def shared_data() -> Path:
     """The real test material (``../shared/data`` or ``$VISIONMESH_ASSETS``)."""
-    path = _shared_data()
+    path = override_dir(beside_checkout=True)
     if not (path / "models").is_dir():
         pytest.fail(f"test assets not found at {path}; set VISIONMESH_ASSETS")
     return path

@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import zenoh
 
 from shared import messages as m
-from shared.procs import ManagedProcess, free_port, visionmesh  # noqa: F401  (the tests' toolkit)
+from shared.procs import ManagedProcess, free_port, stop_all, visionmesh, wait_for  # noqa: F401  (the tests' toolkit)
 from shared.settings import CommonSettings
 from shared.zsession import build_config
 
@@ -33,16 +32,14 @@ class Mesh:
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
         self.procs: list[Proc] = []
         self.router = self.start("router", "router", "-l", self.endpoint, connect=False)
-        self.session = None
-        deadline = time.monotonic() + 20
-        while self.session is None:
-            try:
-                self.session = zenoh.open(client_config(self.endpoint, "client"))
-            except Exception:
-                if time.monotonic() > deadline:
-                    raise
-                time.sleep(0.2)
+        self.session = wait_for(self._open_session, 20, 0.2, procs=[self.router], what="a session with the router")
         self.wait_ready("router", "*")
+
+    def _open_session(self) -> zenoh.Session | None:
+        try:
+            return zenoh.open(client_config(self.endpoint, "client"))
+        except Exception:  # the router is not listening yet
+            return None
 
     def start(self, name: str, *args: str, connect: bool = True, env: dict | None = None) -> Proc:
         argv = visionmesh(*args, "--prefix", self.prefix, "--no-multicast-scouting")
@@ -57,15 +54,12 @@ class Mesh:
         return [str(r.ok.key_expr) for r in self.session.liveliness().get(key, timeout=1.0) if r.ok]
 
     def wait_ready(self, service: str, instance: str, timeout: float = 30.0, proc: Proc | None = None):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if self.live_tokens(service, instance):
-                return
-            if proc is not None and not proc.alive():
-                raise AssertionError(f"{proc.name} exited with {proc.popen.returncode}:\n{proc.log()[-3000:]}")
-            time.sleep(0.1)
-        logs = "\n".join(f"--- {p.name}\n{p.log()[-2000:]}" for p in self.procs)
-        raise AssertionError(f"{service}/{instance} not ready in {timeout} s\n{logs}")
+        """Until ``service/instance`` has a liveliness token: RuntimeError as soon as ``proc`` exits,
+        AssertionError with the log of every process of the mesh after ``timeout``."""
+        ready = wait_for(lambda: self.live_tokens(service, instance), timeout, 0.1, procs=[proc] if proc else [])
+        if not ready:
+            logs = "\n".join(f"--- {p.name}\n{p.log_tail()}" for p in self.procs)
+            raise AssertionError(f"{service}/{instance} not ready in {timeout} s\n{logs}")
 
     def stats(self, service: str, instance: str) -> m.Status:
         key = f"{self.prefix}/svc/{service}/{instance}/stats"
@@ -75,7 +69,6 @@ class Mesh:
         raise AssertionError(f"no stats from {service}/{instance}")
 
     def close(self) -> None:
-        for proc in reversed(self.procs):
-            proc.stop()
+        stop_all(self.procs)
         if self.session is not None:
             self.session.close()

@@ -15,9 +15,9 @@ from tests.conftest import REPO
 
 
 def test_every_bench_module_imports():
-    for name in [*BENCHES, "monolith", "hosts", "common", "_procs"]:
+    for name in [*BENCHES, "monolith", "hosts", "common"]:
         module = importlib.import_module(f"bench.{name}")
-        assert name in ("monolith", "common", "_procs") or callable(module.run), name
+        assert name in ("monolith", "common") or callable(module.run), name
 
 
 def test_quick_gpu_row_comes_out_of_the_suite(shared_data: Path, tmp_path: Path):
