@@ -9,7 +9,6 @@ Either flow runs ``workers`` frames at once, each in its own thread on the one m
 
 from __future__ import annotations
 
-import functools
 import queue
 import threading
 import time
@@ -20,18 +19,19 @@ import numpy as np
 import zenoh
 from msgspec import Meta
 
+from services.detector.gating import MotionGating
 from services.detector.layout import layout
 from services.detector.localize import DepthLocalizer
+from services.detector.lossless_credits import LosslessCredits
 from services.detector.model import ModelError, load_model
-from services.detector.motion_gate import GateBook, GateConfig, skip_counter, skipped_detections
+from services.detector.replicas import ReplicaSplit
+from services.detector.workers import WorkerPool
 from shared import assets
 from shared import messages as m
 from shared.credits import DEFAULT_WINDOW, CreditGiver
 from shared.faults import fault
-from shared.frames import frame_image
 from shared.handlers import LatestPerKey, ReplicaSet
 from shared.procs import usable_cpus
-from shared.rates import RateWindow
 from shared.service import Service, about_frame, serve
 from shared.settings import CommonSettings, UsageError, add_flags, doc, load
 
@@ -108,7 +108,11 @@ def threads_for(s: DetectorSettings) -> int | None:
     return s.threads or layout(s.flow, 1, usable_cpus(), workers=s.workers)[1] or None
 
 
-class DetectorService:
+class DetectorService(WorkerPool, LosslessCredits, ReplicaSplit, MotionGating):
+    """The detector's Zenoh shell: subscriptions, publishing and stats; the worker pool, the
+    credits, the replica split and the motion gate are its parts (workers.py,
+    lossless_credits.py, replicas.py, gating.py)."""
+
     def __init__(self, session: zenoh.Session, s: DetectorSettings, detector):
         self.s = s
         self.session = session
@@ -163,271 +167,8 @@ class DetectorService:
             session.declare_subscriber(k.status("detector", "*"), self._on_replica_status),
         ]
 
-    def _open_gate(self, session: zenoh.Session):
-        """--motion-gate: the gate's book, fed by Motion and Tracks (the callbacks only record)."""
-        if self.s.flow == "lossless":
-            raise UsageError("--motion-gate needs --flow live (a lossless run infers every frame)")
-        s, k = self.s, self.svc.keys
-        book = GateBook(GateConfig(keepalive_fps=s.keepalive_fps, hold_s=s.motion_hold_s, wait_s=s.motion_wait_s))
-
-        def on_motion(sample: zenoh.Sample) -> None:
-            if (msg := self.svc.decode(sample, m.Motion)) is not None:
-                book.on_motion(msg, time.monotonic())
-
-        def on_tracks(sample: zenoh.Sample) -> None:
-            if (msg := self.svc.decode(sample, m.Tracks)) is not None:
-                book.on_tracks(msg)
-
-        return book, [
-            session.declare_subscriber(k.motion("*"), on_motion),
-            session.declare_subscriber(k.tracks("*"), on_tracks),
-        ]
-
-    def _gate_skips(self, sample: zenoh.Sample) -> bool:
-        """--motion-gate, before any pixel is copied: skip this frame? A skipped one is published
-        as such, for the tracker to predict through, and counted per camera."""
-        header = m.decode_header(sample.attachment)
-        try:
-            camera_id = self.svc.keys.parse(sample.key_expr)[0]
-        except ValueError:
-            return False
-        if header is None or not self._serves(camera_id) or not self._mine(header.seq):
-            return False  # the usual path counts and drops it
-        reason, info = self.gate.decide(camera_id, header, time.monotonic())
-        if reason is not None:
-            self.svc.counters[f"gate_{reason}"] += 1
-            return False
-        msg = skipped_detections(camera_id, header, info.size, self.detector.name, self.svc.instance, time.time_ns())
-        self._count_dropped(msg)  # it names the frame's camera, stream and seq
-        with self.lock:
-            pub = self.publishers.get(camera_id)
-            if pub is None:
-                pub = self.publishers[camera_id] = self.svc.publisher(self.svc.keys.detections(camera_id), m.Detections)
-            pub.put(m.encode(msg))
-            self.svc.counters[skip_counter(camera_id)] += 1
-        return True
-
-    def _on_replica(self, sample: zenoh.Sample) -> None:
-        try:
-            _, instance = self.svc.keys.parse_service(sample.key_expr)
-        except ValueError:
-            return
-        alive = sample.kind == zenoh.SampleKind.PUT
-        self.replicas.on_token(instance, alive, time.monotonic())
-        if alive and instance != self.svc.instance:
-            # Its Status now rather than at its next heartbeat (up to a second): a replica that
-            # answers is a real one, and both sides agree on the split before the first frame.
-            def on_reply(reply) -> None:
-                if reply.ok is not None:
-                    self.replicas.on_heartbeat(instance, time.monotonic())
-
-            with self.svc.guard("replica_query"):
-                self.session.get(
-                    self.svc.keys.stats("detector", instance), zenoh.handlers.Callback(on_reply), timeout=2.0
-                )
-
-    def _on_replica_status(self, sample: zenoh.Sample) -> None:
-        try:
-            _, instance = self.svc.keys.parse_service(sample.key_expr)
-        except ValueError:
-            return
-        self.replicas.on_heartbeat(instance, time.monotonic())
-
-    def _mine(self, seq: int) -> bool:
-        return self.replicas.owns(seq, time.monotonic())
-
-    def _on_live_frame(self, sample: zenoh.Sample) -> None:
-        """Live: frames of other replicas are dropped here, from the attachment, before they
-        can take the newest-wins slot from one of ours."""
-        header = m.decode_header(sample.attachment)
-        if header is not None and not self._mine(header.seq):
-            self.svc.counters["frames_for_other_replicas"] += 1
-            return
-        self.latest(sample)
-
     def _serves(self, camera_id: str) -> bool:
         return not self.s.cameras or camera_id in self.s.cameras
-
-    # -- callbacks -----------------------------------------------------------------------------
-    def _on_camera(self, sample: zenoh.Sample) -> None:
-        try:
-            _, camera_id = self.svc.keys.parse_service(sample.key_expr)
-        except ValueError:
-            return
-        if not self._serves(camera_id):
-            return
-        with self.givers_lock:
-            if sample.kind == zenoh.SampleKind.PUT and camera_id not in self.givers:
-                self._add_camera(camera_id)
-            elif sample.kind == zenoh.SampleKind.DELETE:
-                self.givers.pop(camera_id, None)
-                self.credit_pubs.pop(camera_id, None)
-        self._send_credits()
-
-    def _add_camera(self, camera_id: str) -> CreditGiver:
-        """Under givers_lock: start giving credits to a camera."""
-        # Each worker needs a frame in hand and one on its way.
-        window = max(self.s.window, self.workers + 1)
-        giver = self.givers[camera_id] = CreditGiver(camera_id, self.svc.instance, window, workers=self.workers)
-        self.credit_pubs[camera_id] = self.svc.publisher(self.svc.keys.credit(camera_id), m.Credit, express=True)
-        return giver
-
-    def _send_credits(self, only: str | None = None) -> None:
-        with self.givers_lock:
-            for camera_id, giver in self.givers.items():
-                if only is None or camera_id == only:
-                    self.credit_pubs[camera_id].put(m.encode(giver.credit()))
-
-    # -- work ----------------------------------------------------------------------------------
-    def _next_sample(self, timeout: float):
-        if self.lossless:
-            try:
-                return self.inbox.get(timeout=timeout)
-            except queue.Empty:
-                return None
-        return self.latest.take(timeout)
-
-    def run(self) -> int:
-        self.svc.ready()
-        n = self.workers
-        if self.lossless:
-            # Frames wait in line anyway: one thread prepares the next while the workers run
-            # the model (onnxruntime releases the GIL). A tensor goes back to the free list
-            # once the model is done with it: n in the model, one queued, one being filled.
-            free: queue.SimpleQueue = queue.SimpleQueue()
-            for _ in range(n + 2):
-                free.put(self.detector.preprocessor())
-            ready: queue.SimpleQueue = queue.SimpleQueue()
-            threads = [threading.Thread(target=self._prepare_loop, args=(free, ready), name="prepare")]
-            threads += [
-                threading.Thread(target=self._lossless_worker, args=(free, ready), name=f"detect-{i}") for i in range(n)
-            ]
-        else:
-            # Live: never prefetch, or a frame would wait a whole inference before its turn.
-            threads = [threading.Thread(target=self._live_worker, name=f"detect-{i}") for i in range(n)]
-        for t in threads:
-            t.daemon = True
-            t.start()
-        rate, counted = RateWindow(), self.svc.counters["frames_detected"]
-        while not self.svc.stop_event.wait(self.s.credit_interval_s if self.lossless else 0.25):
-            if self.lossless:
-                self._send_credits()  # a refresh: credits are states, so a lost one heals
-            done = self.svc.counters["frames_detected"]
-            fps, counted = rate.tick(done - counted), done
-            if fps is not None:
-                self.svc.gauges["fps"] = fps
-                self._update_gauges()
-        for t in threads:
-            t.join(timeout=5)
-        return 0
-
-    def _live_worker(self) -> None:
-        letterbox = self.detector.preprocessor()
-        while not self.svc.stop_event.is_set():
-            job = self._prepare(self._take(0.05), letterbox)
-            if job is not None:
-                self._finish(*job)
-
-    def _prepare_loop(self, free: queue.SimpleQueue, ready: queue.SimpleQueue) -> None:
-        letterbox = None
-        while not self.svc.stop_event.is_set():
-            if letterbox is None:  # a free tensor first, so no frame is held while we wait
-                try:
-                    letterbox = free.get(timeout=0.05)
-                except queue.Empty:
-                    continue
-            job = self._prepare(self._take(0.05), letterbox)
-            if job is not None:
-                ready.put((letterbox, job))
-                letterbox = None
-
-    def _lossless_worker(self, free: queue.SimpleQueue, ready: queue.SimpleQueue) -> None:
-        while not self.svc.stop_event.is_set():
-            try:
-                letterbox, job = ready.get(timeout=0.05)
-            except queue.Empty:
-                continue
-            self._finish(*job, release=functools.partial(free.put, letterbox))
-
-    def _take(self, timeout: float) -> m.Frame | None:
-        """The next frame this replica should detect, or None."""
-        sample = self._next_sample(timeout)
-        if sample is None:
-            return None
-        if self.gate is not None and self._gate_skips(sample):
-            return None
-        frame = self.svc.decode(sample, m.Frame)
-        if frame is None or not self._serves(frame.camera_id):
-            return None
-        if not self.lossless:
-            if not self._mine(frame.seq):  # the split changed since the callback's check
-                self.svc.counters["frames_for_other_replicas"] += 1
-                return None
-            self._count_dropped(frame)
-        else:
-            with self.givers_lock:
-                giver = self.givers.get(frame.camera_id)
-                if giver is None:  # frames before the camera's token reached us
-                    giver = self._add_camera(frame.camera_id)
-                giver.on_frame(frame.stream, frame.seq)
-        return frame
-
-    def _prepare(self, frame: m.Frame | None, letterbox):
-        """Pixels into the model's input tensor: (frame, tensor, transform, preprocess_ms)."""
-        if frame is None:
-            return None
-        t0 = time.perf_counter()
-        try:
-            tensor, transform = letterbox(frame_image(frame))
-        except m.DecodeError as exc:
-            self.svc.counters["decode_errors"] += 1
-            self.svc.warn.warning("jpeg", f"rejected frame {frame.camera_id}/{frame.seq}: {exc}")
-            if self.lossless:  # the tracker waits for every seq: say there is nothing in it
-                self._publish_detections(frame, [], 0.0, 0.0, 0.0)
-            self._done(frame)
-            return None
-        return frame, tensor, transform, (time.perf_counter() - t0) * 1e3
-
-    def _finish(self, frame: m.Frame, tensor, transform, preprocess_ms: float, release=None) -> None:
-        """Detect and publish; ``release()`` hands the input tensor back once the model is done."""
-        slow = fault("detector.slow_ms")  # a slower machine, for the determinism test
-        if slow:
-            time.sleep(slow / 1e3)
-        stall = fault("detector.stall_after")
-        if stall is not None and self.svc.counters["frames_detected"] >= stall:
-            self.svc.log.warning("fault: worker stalls (the heartbeat goes on)")
-            self.svc.stop_event.wait()  # a worker stuck for good, e.g. in a driver call
-        try:
-            try:
-                t0 = time.perf_counter()
-                output = self.detector.infer(tensor)
-                inference_ms = (time.perf_counter() - t0) * 1e3
-            finally:
-                if release is not None:
-                    release()
-            self._publish(frame, output, transform, preprocess_ms, inference_ms)
-        except Exception as exc:  # a frame that breaks the model must not stop the service
-            with self.lock:
-                self.svc.counters["handler_errors"] += 1
-            self.svc.warn.warning("process", f"frame {frame.camera_id}/{frame.seq} failed: {exc!r}")
-        self._done(frame)
-
-    def _done(self, frame: m.Frame) -> None:
-        if self.lossless:
-            with self.givers_lock:
-                giver = self.givers.get(frame.camera_id)
-                if giver is not None:
-                    giver.on_done(frame.seq)
-            self._send_credits(frame.camera_id)
-
-    def _count_dropped(self, frame: m.Frame) -> None:
-        """Live flow: frames of ours between two we detected were dropped (skipped or lost)."""
-        prev = self.last_seq.get(frame.camera_id)
-        if prev is not None and prev[0] == frame.stream and frame.seq > prev[1]:
-            self.svc.counters["frames_dropped"] += max(
-                0, (frame.seq - prev[1]) // len(self.replicas.members(time.monotonic())) - 1
-            )
-        self.last_seq[frame.camera_id] = (frame.stream, frame.seq)
 
     def _publish(self, frame: m.Frame, output, transform, preprocess_ms: float, inference_ms: float) -> None:
         s = self.s
