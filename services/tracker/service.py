@@ -8,7 +8,6 @@ In lossless flow the tracker is the authority on what is done: it checkpoints it
 
 from __future__ import annotations
 
-import pickle
 import queue
 import secrets
 import threading
@@ -16,14 +15,14 @@ import time
 from collections import deque
 from typing import Literal
 
-import msgspec
-import numpy as np
 import zenoh
 
-from services.tracker.byte_tracker import ByteTracker, TrackerConfig
+from services.tracker.byte_tracker import ByteTracker, TrackerConfig, warm
 from services.tracker.camera_state import CameraState
+from services.tracker.checkpoint import Checkpointing
 from services.tracker.durability import Durability
 from services.tracker.events import EventBuilder
+from services.tracker.publish import TrackPublishing
 from services.tracker.reorder import Reorderer
 from services.tracker.spatial import Spatial
 from services.tracker.thumbnails import ThumbnailFetcher
@@ -31,9 +30,6 @@ from shared import messages as m
 from shared.rates import RateWindow
 from shared.service import Service, serve
 from shared.settings import CommonSettings, add_flags, doc, load
-
-THUMBNAIL_WAIT_S = 0.5
-"""How long a 'new' event waits for its object's first thumbnail, which the camera crops."""
 
 
 class TrackerSettings(CommonSettings, kw_only=True, forbid_unknown_fields=True):
@@ -73,7 +69,10 @@ class TrackerSettings(CommonSettings, kw_only=True, forbid_unknown_fields=True):
     ) = 0.5
 
 
-class TrackerService:
+class TrackerService(TrackPublishing, Checkpointing):
+    """The tracker's Zenoh shell: its inbox, worker loop, cameras and stats; publishing and
+    durability are its parts (publish.py, checkpoint.py)."""
+
     def __init__(self, session: zenoh.Session, s: TrackerSettings):
         self.s = s
         self.session = session
@@ -91,33 +90,7 @@ class TrackerService:
         self.history: deque[m.TrackEvent] = deque(maxlen=s.history)
         self.history_lock = threading.Lock()
         self.durability = Durability(s.state_dir, self.svc.instance)
-        saved, journal = self.durability.load()
-        try:
-            restored = {
-                cid: CameraState.from_state(st, self._reorderer())
-                for cid, st in (saved or {}).get("cameras", {}).items()
-            }
-        except (KeyError, TypeError, ValueError, msgspec.ValidationError) as exc:
-            # Written by another version: carrying on without it beats a restart loop.
-            self.svc.log.error(
-                "checkpoint %s unreadable (%r): starting without it", self.durability.checkpoint_path, exc
-            )
-            self.svc.counters["checkpoint_unreadable"] += 1
-            saved, restored = None, {}
-        self.run_id = saved["run_id"] if saved else f"{self.svc.instance}#{secrets.token_hex(3)}"
-        self.event_id = saved["event_id"] if saved else 0
-        self.history.extend(sorted(journal, key=lambda e: e.event_id))
-        self.cameras.update(restored)
-        if saved and saved.get("spatial"):
-            self.spatial = pickle.loads(saved["spatial"])
-        if saved:
-            self.svc.counters["restored_cameras"] = len(self.cameras)
-            self.svc.log.info(
-                "restored %d cameras from %s (next event %d)",
-                len(self.cameras),
-                self.durability.checkpoint_path,
-                self.event_id,
-            )
+        self._restore()
         self.dirty = False
         self.last_checkpoint = 0.0
         self.pubs: dict[tuple[str, str], zenoh.Publisher] = {}
@@ -174,6 +147,9 @@ class TrackerService:
 
     # -- the worker ------------------------------------------------------------------------------
     def run(self) -> int:
+        spent = warm()  # compiled once after an install: before ready, not in the first frame
+        if spent > 2.0:
+            self.svc.log.info("compiled the tracker's update step in %.0f s (cached for the next start)", spent)
         self.svc.ready()
         self._send_acks()  # a restored run tells its cameras what it needs again, first thing
         rate = RateWindow()
@@ -294,182 +270,6 @@ class TrackerService:
             for ready in state.reorder.flush():
                 self._apply(state, ready)
             self._flush(camera_id, state)
-
-    def _apply(self, state: CameraState, msg: m.Detections) -> None:
-        detections = msg.detections
-        if len(detections) > self.s.max_detections:  # the best ones: the cost grows with n squared
-            self.svc.counters["detections_cut"] += len(detections) - self.s.max_detections
-            detections = sorted(detections, key=lambda d: -d.score)[: self.s.max_detections]
-        n = len(detections)
-        boxes = np.array([d.box for d in detections], np.float32).reshape(n, 4)
-        scores = np.fromiter((d.score for d in detections), np.float32, n)
-        class_ids = np.fromiter((d.class_id for d in detections), np.int64, n)
-        for d in detections:
-            state.labels.setdefault(d.class_id, d.label)
-        t0 = time.perf_counter()
-        out = state.tracker.update(boxes, scores, class_ids, msg.stamp_ns)
-        tracking_ms = (time.perf_counter() - t0) * 1e3
-        events = state.events.process(out, msg.camera_id, msg.seq, msg.stamp_ns)
-        tracks = [
-            m.Track(
-                track_id=int(t.track_id),
-                class_id=int(t.class_id),
-                label=state.labels.get(int(t.class_id), str(t.class_id)),
-                score=float(t.score),
-                box=[float(v) for v in t.box],
-                velocity=[float(v) for v in t.velocity],
-                age_s=float(t.age_s),
-                hits=int(t.hits),
-                state=t.state,
-            )
-            for t in out
-        ]
-        self.spatial.on_tracks(msg, tracks, out.removed)
-        with self.svc.guard("publish"):
-            self._pub(msg.camera_id, "tracks").put(
-                m.encode(
-                    m.Tracks(
-                        camera_id=msg.camera_id,
-                        seq=msg.seq,
-                        stamp_ns=msg.stamp_ns,
-                        stream=msg.stream,
-                        detections_publish_ns=msg.publish_ns,
-                        tracking_ms=tracking_ms,
-                        publish_ns=time.time_ns(),
-                        frame_read_ns=msg.frame_read_ns,
-                        tracks=tracks,
-                    )
-                )
-            )
-        self.svc.counters["frames_tracked"] += 1
-        state.frames_tracked += 1
-        self.dirty = True
-        if self.s.thumbnails:
-            for t in out:
-                best = state.thumbs.get(int(t.track_id))
-                if t.state == "tracked" and (best is None or t.score > best[0] + 0.02):
-                    self.thumbnails.request(msg.camera_id, msg.stream, msg.seq, int(t.track_id), float(t.score), t.box)
-        self._publish_events(state, msg.camera_id, events)
-
-    def _publish_events(self, state: CameraState, camera_id: str, events, final: bool = False) -> None:
-        """Publish ``events`` in order; a 'new' one without a thumbnail yet holds back itself and
-        what follows it (event ids stay in order) until one exists or its wait is over."""
-        now = time.monotonic()
-        state.held.extend((now + THUMBNAIL_WAIT_S, ev) for ev in events)
-        while state.held:
-            deadline, ev = state.held[0]
-            if deadline == 0.0:  # restored from a checkpoint: wait from now
-                deadline = now + THUMBNAIL_WAIT_S
-                state.held[0] = (deadline, ev)
-            if (
-                not final
-                and self.s.thumbnails
-                and ev.kind == "new"
-                and ev.track_id not in state.thumbs
-                and now < deadline
-            ):
-                return
-            state.held.popleft()
-            thumb = state.thumbs.get(ev.track_id, (0.0, b""))[1]
-            if not thumb and self.s.thumbnails:
-                self.svc.counters["events_without_thumbnail"] += 1
-            if ev.kind == "end":
-                state.thumbs.pop(ev.track_id, None)
-            msg = m.TrackEvent(
-                camera_id=camera_id,
-                event_id=self.event_id,
-                tracker=self.run_id,
-                kind=ev.kind,
-                track_id=ev.track_id,
-                class_id=ev.class_id,
-                label=ev.label,
-                seq=ev.seq,
-                stamp_ns=ev.stamp_ns,
-                first_seen_ns=ev.first_seen_ns,
-                last_seen_ns=ev.last_seen_ns,
-                frames_seen=ev.frames_seen,
-                best_score=float(ev.best_score),
-                best_box=[float(v) for v in ev.best_box],
-                best_seq=ev.best_seq,
-                publish_ns=time.time_ns(),
-                thumbnail_jpeg=thumb,
-            )
-            self.spatial.on_event(msg)
-            self.event_id += 1
-            self.dirty = True
-            with self.history_lock:
-                self.history.append(msg)
-            self.durability.journal(msg)
-            with self.svc.guard("publish"):
-                self._pub(camera_id, "events").put(m.encode(msg))
-            self.svc.counters["events_published"] += 1
-            self.svc.counters[f"events_{ev.kind}"] += 1
-
-    def _flush(self, camera_id: str, state: CameraState) -> None:
-        if state.flushed:
-            return
-        state.flushed = True
-        self.dirty = True
-        out = state.tracker.flush()
-        self._publish_events(state, camera_id, state.events.flush(out, camera_id), final=True)
-        self._update_stats()
-        self.svc.publish_status()
-
-    # -- durability ------------------------------------------------------------------------------
-    def _checkpoint(self, now: float) -> None:
-        """Save every camera's state; only then may the cameras forget the frames it covers."""
-        self.durability.save(
-            {
-                "run_id": self.run_id,
-                "event_id": self.event_id,
-                "cameras": {cid: st.to_state() for cid, st in self.cameras.items()},
-                # The 3D and cross-camera state is a graph of our own objects:
-                # pickled, into our own state folder, read back only by us.
-                "spatial": pickle.dumps(self.spatial) if self.spatial.motion else b"",
-            }
-        )
-        for state in self.cameras.values():
-            state.saved_below = state.reorder.next_seq or 0
-            state.saved_flushed = state.flushed
-        with self.history_lock:
-            history = list(self.history)
-        self.durability.rotate(history)
-        self.dirty = False
-        self.last_checkpoint = now
-        self.svc.counters["checkpoints"] += 1
-
-    def _send_acks(self) -> None:
-        if not self.lossless:
-            return
-        for camera_id, state in self.cameras.items():
-            if not state.stream:
-                continue
-            applied = state.reorder.next_seq or 0
-            durable = self.durability.enabled
-            ack = m.Ack(
-                camera_id=camera_id,
-                stream=state.stream,
-                tracker_run=self.process_run,
-                retired_below=state.saved_below if durable else applied,
-                applied_below=applied,
-                ended=state.saved_flushed if durable else state.flushed,
-            )
-            pub = self.ack_pubs.get(camera_id)
-            if pub is None:
-                pub = self.ack_pubs[camera_id] = self.svc.publisher(self.svc.keys.ack(camera_id), m.Ack, express=True)
-            with self.svc.guard("publish"):
-                pub.put(m.encode(ack))
-
-    def _pub(self, camera_id: str, stream: str) -> zenoh.Publisher:
-        pub = self.pubs.get((camera_id, stream))
-        if pub is None:
-            # Events must never be lost: reliable and blocking. Tracks follow the flow mode.
-            lossless = stream == "events" or self.lossless
-            msg_type = m.TrackEvent if stream == "events" else m.Tracks
-            pub = self.pubs[(camera_id, stream)] = self.svc.publisher(
-                self.svc.keys.stream(camera_id, stream), msg_type, lossless=lossless
-            )
-        return pub
 
     def _update_stats(self) -> None:
         c, g = self.svc.counters, self.svc.gauges
