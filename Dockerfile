@@ -37,6 +37,12 @@ COPY services ./services
 COPY bench ./bench
 RUN pip install --no-deps . && rm -rf build *.egg-info
 
+# The tracker's update step is compiled by numba. Compile it here, into a cache the service
+# user owns, so that no container spends its first seconds (tens, on a small machine) on it.
+ENV NUMBA_CACHE_DIR=/opt/numba-cache
+RUN mkdir -p /opt/numba-cache && cd / && python -c "from services.tracker.byte_tracker import warm; warm()" \
+    && chown -R 10001:10001 /opt/numba-cache
+
 USER 10001:10001
 WORKDIR /var/lib/visionmesh
 EXPOSE 8080

@@ -3,7 +3,7 @@
 Q, R and the initial P are diagonal and F only couples a coordinate with its own velocity,
 so the 8-state filter is exactly four independent (position, velocity) filters. P is kept
 as its 2x2 blocks, ``P[:, 0/1/2] = pp, pv, vv`` per coordinate, shape (n, 3, 4): no 8x8
-algebra, no matrix inverse, a few elementwise ops over all rows.
+algebra, no matrix inverse, a few scalar operations per row and coordinate.
 
 Noise is stated per second, so the filter behaves the same at any frame rate:
 
@@ -13,6 +13,10 @@ Noise is stated per second, so the filter behaves the same at any frame rate:
   random walk ``(pos_walk_std * size)^2 dt`` (a detector's box jitters about a person's
   shape, not only their motion);
 * measurement noise ``(meas_std * size)^2`` is per detection, not per time.
+
+The ``*_rows`` kernels are compiled (numba) and take the noise as ``NoiseModel.vector()``;
+the tracker's update step calls them directly. ``initiate``, ``predict`` and ``update``
+are the same kernels for callers that hold a ``NoiseModel``.
 """
 
 from __future__ import annotations
@@ -20,10 +24,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
-from .matching import xyxy_to_xywh
+__all__ = ["NoiseModel", "initiate", "initiate_rows", "predict", "predict_rows", "update", "update_rows"]
 
-__all__ = ["NoiseModel", "initiate", "predict", "update"]
+# positions in NoiseModel.vector()
+MEAS, ACCEL, WALK, INIT_POS, INIT_VEL = range(5)
 
 
 @dataclass(frozen=True)
@@ -34,47 +40,79 @@ class NoiseModel:
     init_pos_std: float = 0.1  # initial position uncertainty, box sizes
     init_vel_std: float = 1.9  # initial velocity uncertainty, box sizes per s
 
+    def vector(self) -> np.ndarray:
+        """The five stds as the float64 array the compiled kernels take (MEAS ... INIT_VEL)."""
+        return np.array([self.meas_std, self.accel_std, self.pos_walk_std, self.init_pos_std, self.init_vel_std])
 
-def _size(mean: np.ndarray) -> np.ndarray:
-    """(w h w h) per row: each coordinate's noise scales with the box extent."""
-    return np.concatenate([mean[:, 2:4], mean[:, 2:4]], axis=1)
+
+@njit(cache=True, nogil=True)
+def initiate_rows(boxes: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mean (n, 8) at rest and covariance blocks (n, 3, 4) for new tracks from x1y1x2y2 boxes."""
+    n = len(boxes)
+    mean, P = np.zeros((n, 8)), np.zeros((n, 3, 4))
+    for i in range(n):
+        w, h = boxes[i, 2] - boxes[i, 0], boxes[i, 3] - boxes[i, 1]
+        mean[i, 0], mean[i, 1], mean[i, 2], mean[i, 3] = boxes[i, 0] + w / 2, boxes[i, 1] + h / 2, w, h
+        for k in range(4):
+            size = w if k % 2 == 0 else h  # x and width scale with the width, y and height with the height
+            P[i, 0, k] = (q[INIT_POS] * size) ** 2
+            P[i, 2, k] = (q[INIT_VEL] * size) ** 2
+    return mean, P
+
+
+@njit(cache=True, nogil=True)
+def predict_rows(mean: np.ndarray, P: np.ndarray, dt: float, q: np.ndarray) -> None:
+    """Advance every row by ``dt`` seconds, in place (nothing moves for dt <= 0)."""
+    if dt <= 0:
+        return
+    a2 = q[ACCEL] ** 2
+    add_pp = a2 * dt**3 / 3 + q[WALK] ** 2 * dt
+    add_pv, add_vv = a2 * dt**2 / 2, a2 * dt
+    for i in range(len(mean)):
+        w, h = mean[i, 2], mean[i, 3]  # the noise scales with the size before the move
+        for k in range(4):
+            size2 = (w if k % 2 == 0 else h) ** 2
+            mean[i, k] += dt * mean[i, 4 + k]
+            pp, pv, vv = P[i, 0, k], P[i, 1, k], P[i, 2, k]
+            P[i, 0, k] = pp + dt * (2.0 * pv + dt * vv) + add_pp * size2
+            P[i, 1, k] = pv + dt * vv + add_pv * size2
+            P[i, 2, k] = vv + add_vv * size2
+        mean[i, 2] = max(mean[i, 2], 1.0)  # a shrinking lost box stays a box
+        mean[i, 3] = max(mean[i, 3], 1.0)
+
+
+@njit(cache=True, nogil=True)
+def update_rows(mean: np.ndarray, P: np.ndarray, rows: np.ndarray, boxes: np.ndarray, q: np.ndarray) -> None:
+    """Correct track ``rows[i]`` with the x1y1x2y2 detection ``boxes[i]``, in place."""
+    m2 = q[MEAS] ** 2
+    for r in range(len(rows)):
+        i = rows[r]
+        w, h = boxes[r, 2] - boxes[r, 0], boxes[r, 3] - boxes[r, 1]
+        z = (boxes[r, 0] + w / 2, boxes[r, 1] + h / 2, w, h)
+        sw, sh = mean[i, 2], mean[i, 3]  # the measurement noise scales with the prior size
+        for k in range(4):
+            size = sw if k % 2 == 0 else sh
+            pp, pv, vv = P[i, 0, k], P[i, 1, k], P[i, 2, k]
+            s = pp + m2 * size**2
+            kp, kv = pp / s, pv / s
+            innov = z[k] - mean[i, k]
+            mean[i, k] += kp * innov
+            mean[i, 4 + k] += kv * innov
+            P[i, 2, k] = vv - kv * pv
+            P[i, 1, k] = pv * (1.0 - kp)
+            P[i, 0, k] = pp * (1.0 - kp)
 
 
 def initiate(boxes: np.ndarray, noise: NoiseModel) -> tuple[np.ndarray, np.ndarray]:
     """Mean (n, 8) at rest and covariance blocks (n, 3, 4) for new tracks from x1y1x2y2 boxes."""
-    z = xyxy_to_xywh(boxes)
-    size = _size(z)
-    n = len(z)
-    P = np.stack([(noise.init_pos_std * size) ** 2, np.zeros((n, 4)), (noise.init_vel_std * size) ** 2], axis=1)
-    return np.concatenate([z, np.zeros((n, 4))], axis=1), P
+    return initiate_rows(np.ascontiguousarray(boxes, np.float64), noise.vector())
 
 
 def predict(mean: np.ndarray, P: np.ndarray, dt: float, noise: NoiseModel) -> None:
     """Advance every row by ``dt`` seconds, in place."""
-    if dt <= 0 or not len(mean):
-        return
-    size2 = _size(mean) ** 2
-    mean[:, :4] += dt * mean[:, 4:]
-    np.maximum(mean[:, 2:4], 1.0, out=mean[:, 2:4])  # a shrinking lost box stays a box
-    a2 = noise.accel_std**2  # scalars first: few array operations per call
-    pp, pv, vv = P[:, 0], P[:, 1], P[:, 2]
-    pp += dt * (2.0 * pv + dt * vv) + (a2 * dt**3 / 3 + noise.pos_walk_std**2 * dt) * size2
-    pv += dt * vv + (a2 * dt**2 / 2) * size2
-    vv += (a2 * dt) * size2
+    predict_rows(mean, P, float(dt), noise.vector())
 
 
 def update(mean: np.ndarray, P: np.ndarray, rows: np.ndarray, boxes: np.ndarray, noise: NoiseModel) -> None:
     """Correct ``rows`` with their matched x1y1x2y2 detections, in place."""
-    m, b = mean[rows], P[rows]
-    pp, pv, vv = b[:, 0], b[:, 1], b[:, 2]
-    s = pp + noise.meas_std**2 * _size(m) ** 2
-    kp, kv = pp / s, pv / s
-    innov = xyxy_to_xywh(boxes) - m[:, :4]
-    m[:, :4] += kp * innov
-    m[:, 4:] += kv * innov
-    mean[rows] = m
-    vv -= kv * pv  # b's blocks are views of a copy: vv first, it needs the old pv
-    keep = 1.0 - kp
-    pv *= keep
-    pp *= keep
-    P[rows] = b
+    update_rows(mean, P, np.asarray(rows, np.int64), np.ascontiguousarray(boxes, np.float64), noise.vector())

@@ -1,16 +1,21 @@
 """The tracker's numeric kernels against textbook references written out in full.
 
-kalman.py keeps P as its 2x2 blocks per coordinate and matching.py computes IoU over all
-pairs at once (few numpy calls per update); these check both against the plain 8x8 Kalman
-filter and a per-pair IoU loop, so a faster rewrite of either has a reference to meet.
+kalman.py keeps P as its 2x2 blocks per coordinate, and matching.py has its own IoU and
+optimal assignment, all compiled with numba; these check them against the plain 8x8 Kalman
+filter, a per-pair IoU loop and scipy's linear_sum_assignment (with its optimum written out
+as a brute force over permutations where that is small enough).
 """
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
+import pytest
+from scipy.optimize import linear_sum_assignment
 
 from services.tracker import kalman
-from services.tracker.matching import iou_and_ioa, iou_matrix, xyxy_to_xywh
+from services.tracker.matching import assign, iou_and_ioa, iou_matrix, linear_assignment, xyxy_to_xywh
 
 NOISE = kalman.NoiseModel()
 
@@ -97,3 +102,45 @@ def test_iou_kernels_match_a_per_pair_loop():
     np.testing.assert_allclose(ioa, inter / area_a[:, None], rtol=1e-12)
     np.testing.assert_allclose(iou_matrix(a, b, of_a=True), ioa, rtol=1e-12)
     assert iou_matrix(a[:0], b).shape == (0, 9) and iou_matrix(a, b[:0], pad=pad).shape == (7, 0)
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (3, 3), (4, 7), (7, 4), (12, 12), (30, 45), (45, 30)])
+def test_linear_assignment_is_optimal_like_scipy(shape):
+    rng = np.random.default_rng(shape[0] * 100 + shape[1])
+    for trial in range(20):
+        # integer costs make ties common: the optimum's value must match, whichever one is picked
+        cost = rng.integers(0, 6, shape).astype(float) if trial % 2 else rng.uniform(0, 1, shape)
+        r, c = linear_sum_assignment(cost)
+        best = cost[r, c].sum()
+        if shape[0] <= shape[1]:
+            cols = linear_assignment(cost)
+            assert len(set(cols.tolist())) == shape[0]
+            assert cost[np.arange(shape[0]), cols].sum() == pytest.approx(best, abs=1e-12)
+        rows, cols = assign(cost, np.inf)
+        assert cost[rows, cols].sum() == pytest.approx(best, abs=1e-12)
+        assert (np.diff(rows) > 0).all() and len(set(cols.tolist())) == len(cols) == min(shape)
+
+
+def _brute_force_with_unmatched(cost, thresh):
+    """Least total cost over every partial matching, each row and column left unmatched
+    costing thresh / 2 (lapjv's cost_limit): the definition assign() promises to meet."""
+    n, m = cost.shape
+    best = (n + m) * thresh / 2
+    for k in range(1, min(n, m) + 1):
+        for rows in itertools.combinations(range(n), k):
+            for cols in itertools.permutations(range(m), k):
+                total = cost[list(rows), list(cols)].sum() + (n - k + m - k) * thresh / 2
+                best = min(best, total)
+    return best
+
+
+def test_assign_leaves_out_what_costs_more_than_thresh():
+    rng = np.random.default_rng(11)
+    for _ in range(40):
+        n, m = rng.integers(1, 5, 2)
+        cost = rng.uniform(0, 1, (n, m))
+        cost[rng.uniform(0, 1, (n, m)) < 0.4] = 1.0  # no overlap at all
+        rows, cols = assign(cost, 0.8)
+        assert (cost[rows, cols] < 0.8).all()
+        total = cost[rows, cols].sum() + (n - len(rows) + m - len(cols)) * 0.8 / 2
+        assert total == pytest.approx(_brute_force_with_unmatched(cost, 0.8), abs=1e-12)
