@@ -75,11 +75,13 @@ def ratio_row(
     unit: str,
     min_ratio: float | None = None,
     note: str = "",
+    anchor_name: str = "",
 ) -> Row:
+    """The medians of ``values[ours]`` and ``values[anchor]`` side by side (the anchor named
+    ``anchor_name``, else by its key), with a ``>= min_ratio`` target where one is given."""
     o, a = median(values[ours]), median(values[anchor])
-    row = Row(
-        bench, metric, o, a, anchor, unit, note=note, samples={k: [round(v, 4) for v in vs] for k, vs in values.items()}
-    )
+    samples = {k: [round(v, 4) for v in vs] for k, vs in values.items()}
+    row = Row(bench, metric, o, a, anchor_name or anchor, unit, note=note, samples=samples)
     if min_ratio is not None:
         row.target = f">= {min_ratio:g}x"
         row.met = row.ratio is not None and row.ratio >= min_ratio

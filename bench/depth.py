@@ -28,6 +28,7 @@ from shared.geometry import Intrinsics
 from shared.procs import free_port
 from shared.service import Service
 from shared.settings import CommonSettings
+from tests.samples import detections, person
 
 BENCH = "depth"
 N_DETECTIONS = 20
@@ -43,22 +44,7 @@ def _boxes(n: int) -> np.ndarray:
 
 
 def _detections(boxes: np.ndarray, stamp: int) -> m.Detections:
-    return m.Detections(
-        camera_id="cam0",
-        seq=0,
-        stamp_ns=stamp,
-        width=640,
-        height=480,
-        model="yolox_nano",
-        instance="d",
-        preprocess_ms=0.0,
-        inference_ms=0.0,
-        postprocess_ms=0.0,
-        publish_ns=0,
-        detections=[
-            m.Detection(class_id=0, label="person", score=0.8, box=[float(v) for v in b]) for b in boxes.tolist()
-        ],
-    )
+    return detections([person(b) for b in boxes.tolist()], stamp_ns=stamp, model="yolox_nano")
 
 
 def _session() -> zenoh.Session:

@@ -64,6 +64,19 @@ def _reader(video: str, max_frames: int, out: queue.Queue) -> None:
     out.put(_END)
 
 
+def _figures(done_at: list[float], cpu_at: list[float], inference_ms: list[float]) -> dict:
+    """A finite run's figures from each tracked frame's wall and CPU clock: rates from the SKIPth."""
+    frames_timed = len(done_at) - SKIP
+    return {
+        "frames": len(done_at),
+        "fps": frames_timed / (done_at[-1] - done_at[SKIP - 1]),
+        "cpu_ms_per_frame": (cpu_at[-1] - cpu_at[SKIP - 1]) * 1e3 / frames_timed,
+        "cpu_s": time.process_time(),
+        "peak_rss_mb": peak_rss_mb(os.getpid()),
+        "inference_ms_mean": sum(inference_ms) / len(inference_ms),
+    }
+
+
 def lossless(video: str, max_frames: int = 0, workers: int = 0, threads: int = 0) -> dict:
     """Every frame of ``video``, ``workers`` detected at once; fps from the SKIPth tracked frame."""
     from services.tracker.reorder import Reorderer
@@ -130,14 +143,8 @@ def lossless(video: str, max_frames: int = 0, workers: int = 0, threads: int = 0
         track(ready_item)
     for t in threads_:
         t.join(5)
-    frames_timed = len(done_at) - SKIP
     return {
-        "frames": len(done_at),
-        "fps": frames_timed / (done_at[-1] - done_at[SKIP - 1]),
-        "cpu_ms_per_frame": (cpu_at[-1] - cpu_at[SKIP - 1]) * 1e3 / frames_timed,
-        "cpu_s": time.process_time(),
-        "peak_rss_mb": peak_rss_mb(os.getpid()),
-        "inference_ms_mean": sum(inference) / len(inference),
+        **_figures(done_at, cpu_at, inference),
         "workers": workers,
         "threads": threads,
         "in_seq_order": order == list(range(len(order))),
@@ -161,15 +168,7 @@ def serial(video: str, max_frames: int = 0, threads: int | None = None) -> dict:
         done_at.append(time.perf_counter())
         cpu_at.append(time.process_time())
     cap.release()
-    frames_timed = len(done_at) - SKIP
-    return {
-        "frames": len(done_at),
-        "fps": frames_timed / (done_at[-1] - done_at[SKIP - 1]),
-        "cpu_ms_per_frame": (cpu_at[-1] - cpu_at[SKIP - 1]) * 1e3 / frames_timed,
-        "cpu_s": time.process_time(),
-        "peak_rss_mb": peak_rss_mb(os.getpid()),
-        "inference_ms_mean": sum(inference) / len(inference),
-    }
+    return _figures(done_at, cpu_at, inference)
 
 
 def live(video: str, seconds: float, skip: int = SKIP) -> dict:

@@ -25,11 +25,12 @@ import time
 import numpy as np
 import zenoh
 
-from bench.common import Row, interleaved, median, python
+from bench.common import Row, interleaved, median, python, ratio_row
 from services.ros2 import wire
 from shared import messages as m
 from shared import rosmsg
 from shared.procs import ManagedProcess, free_port, visionmesh, wait_for
+from tests.samples import bgr_frame, detections, person
 
 RELAY_IN, RELAY_OUT = "bench/relay/in", "bench/relay/out"
 CORE_TICKS = os.sysconf("SC_CLK_TCK")
@@ -67,35 +68,12 @@ def _cpu_s(pid: int) -> float:
 
 
 def _detections(seq: int) -> m.Detections:
-    dets = [
-        m.Detection(class_id=0, label="person", score=0.8, box=[10.0 + i, 20.0, 110.0 + i, 220.0]) for i in range(5)
-    ]
-    return m.Detections(
-        camera_id="cam0",
-        seq=seq,
-        stamp_ns=time.time_ns(),
-        width=640,
-        height=480,
-        model="bench",
-        instance="bench",
-        preprocess_ms=0,
-        inference_ms=0,
-        postprocess_ms=0,
-        publish_ns=0,
-        detections=dets,
-    )
+    people = [person([10.0 + i, 20.0, 110.0 + i, 220.0]) for i in range(5)]
+    return detections(people, seq=seq, stamp_ns=time.time_ns(), model="bench", instance="bench")
 
 
 def _frame(seq: int, pixels: np.ndarray) -> m.Frame:
-    return m.Frame(
-        camera_id="cam0",
-        seq=seq,
-        stamp_ns=time.time_ns(),
-        width=640,
-        height=480,
-        encoding="bgr8",
-        data=memoryview(pixels).cast("B"),
-    )
+    return bgr_frame(pixels, seq=seq, stamp_ns=time.time_ns())
 
 
 class Setup:
@@ -240,14 +218,8 @@ def _encode_rows(reps: int) -> list[Row]:
             met=copies <= 1,
             note="image_msg views the frame; rosbags' CDR serialisation is the one copy",
         ),
-        Row(
-            "ros2",
-            "encode 640x480 bgr8 Image",
-            median(values["ours"]),
-            median(values["memcpy"]),
-            "one memcpy of the pixels",
-            "ms",
-            samples=values,
+        ratio_row(
+            "ros2", "encode 640x480 bgr8 Image", values, "ours", "memcpy", "ms", anchor_name="one memcpy of the pixels"
         ),
         _encode_3d_row(timed, reps),
     ]
@@ -257,11 +229,8 @@ def _encode_3d_row(timed, reps: int) -> Row:
     """Detection3DArray against Detection2DArray for the same 20 located detections."""
     dets = _detections(0)
     dets.detections = [
-        m.Detection(
-            class_id=0,
-            label="person",
-            score=0.8,
-            box=[10.0 + i, 20.0, 110.0 + i, 220.0],
+        person(
+            [10.0 + i, 20.0, 110.0 + i, 220.0],
             position_m=[1.0 + i, 0.5, 0.9],
             size_m=[0.5, 1.7],
             position_frame="base_link",
@@ -276,15 +245,15 @@ def _encode_3d_row(timed, reps: int) -> Row:
         },
         reps,
     )
-    return Row(
+    return ratio_row(
         "ros2",
         "encode Detection3DArray, 20 detections",
-        median(values["3d"]),
-        median(values["2d"]),
-        "Detection2DArray of the same",
+        values,
+        "3d",
+        "2d",
         "ms",
-        samples=values,
         note="build + CDR; the bridge adds this per frame for a camera with depth",
+        anchor_name="Detection2DArray of the same",
     )
 
 

@@ -116,14 +116,13 @@ def run(quick: bool = False) -> list[Row]:
                 min(reps, 3),
             )
             rows.append(
-                Row(
+                ratio_row(
                     "transport",
                     "p50 latency at 10 msg/s, shm on",
-                    median(slow["ours"]),
-                    median(slow["raw"]),
+                    slow,
+                    "ours",
                     "raw",
                     "ms",
-                    samples=slow,
                     note="one 640x480 frame hop at the live demo's rate, put to decoded",
                 )
             )

@@ -74,6 +74,12 @@ def _qos(reliable: bool, depth: int) -> str:
 
 QOS_IMAGES = _qos(False, 5)
 QOS_RESULTS = _qos(True, 10)
+ROS_RESULTS = {
+    m.CameraInfo: ("camera_info", rosmsg.camera_info_msg),
+    m.Detections: ("detections", rosmsg.detections_msg),
+    m.Tracks: ("tracks", rosmsg.tracks_msg),
+}
+"""The reliable ROS 2 channels: the topic under ``/<cam>/`` and the conversion of each message."""
 
 
 def _event_schema() -> dict:
@@ -193,30 +199,13 @@ class Mirror:
             self._log_ros(topic, rosmsg.image_msg(msg, msg.camera_id, distro=self.distro), QOS_IMAGES, recv_ns)
         elif msg_type is m.DepthFrame:
             self._log_ros(f"/{msg.camera_id}/depth/image_raw", self._depth_image(msg), QOS_IMAGES, recv_ns)
-        elif msg_type is m.CameraInfo:
-            self._log_ros(
-                f"/{msg.camera_id}/camera_info",
-                rosmsg.camera_info_msg(msg, msg.camera_id, distro=self.distro),
-                QOS_RESULTS,
-                recv_ns,
-            )
-        elif msg_type is m.Detections:
-            self._log_ros(
-                f"/{msg.camera_id}/detections",
-                rosmsg.detections_msg(msg, msg.camera_id, distro=self.distro),
-                QOS_RESULTS,
-                recv_ns,
-            )
-        elif msg_type is m.Tracks:
-            self._log_ros(
-                f"/{msg.camera_id}/tracks",
-                rosmsg.tracks_msg(msg, msg.camera_id, distro=self.distro),
-                QOS_RESULTS,
-                recv_ns,
-            )
-            self._log_ros(
-                f"/{msg.camera_id}/annotations", rosmsg.annotations_msg(msg, distro=self.distro), QOS_RESULTS, recv_ns
-            )
+        elif msg_type in ROS_RESULTS:
+            topic, to_ros = ROS_RESULTS[msg_type]
+            ros = to_ros(msg, msg.camera_id, distro=self.distro)
+            self._log_ros(f"/{msg.camera_id}/{topic}", ros, QOS_RESULTS, recv_ns)
+            if msg_type is m.Tracks:
+                annotations = rosmsg.annotations_msg(msg, distro=self.distro)
+                self._log_ros(f"/{msg.camera_id}/annotations", annotations, QOS_RESULTS, recv_ns)
         elif msg_type is m.Status:
             self._log_json(
                 f"/stats/{msg.service}/{msg.instance}",

@@ -31,6 +31,18 @@ class Entry(NamedTuple):
     log_time: int
     data: bytes
 
+    @classmethod
+    def of(cls, channel: Channel, schema: Schema | None, message: Message) -> Entry:
+        """The entry of an MCAP message on ``channel`` (``schema``: None for a schemaless one)."""
+        return cls(
+            channel.topic,
+            schema.name if schema else "",
+            channel.message_encoding,
+            channel.metadata,
+            message.log_time,
+            message.data,
+        )
+
 
 @dataclass
 class TopicInfo:
@@ -132,14 +144,7 @@ class Recording:
                     continue
                 f.seek(0)
                 for schema, ch, msg in make_reader(f).iter_messages(topics=None if wanted is None else list(wanted)):
-                    yield Entry(
-                        ch.topic,
-                        schema.name if schema else "",
-                        ch.message_encoding,
-                        ch.metadata,
-                        msg.log_time,
-                        msg.data,
-                    )
+                    yield Entry.of(ch, schema, msg)
 
     def _bag_messages(self, wanted) -> Iterator[Entry]:
         from rosbags.highlevel import AnyReader
@@ -164,14 +169,6 @@ class Recording:
                     ch = channels.get(record.channel_id)
                     if ch is None or (wanted is not None and ch.topic not in wanted):
                         continue
-                    schema = schemas.get(ch.schema_id)
-                    yield Entry(
-                        ch.topic,
-                        schema.name if schema else "",
-                        ch.message_encoding,
-                        ch.metadata,
-                        record.log_time,
-                        record.data,
-                    )
+                    yield Entry.of(ch, schemas.get(ch.schema_id), record)
         except Exception:  # noqa: BLE001  (a cut-off record: EOF, a bogus length, a bad chunk)
             self.truncated = True

@@ -14,6 +14,7 @@ from services.tracker.spatial import Spatial
 from shared import messages as m
 from shared.geometry import localize
 from tests.depth.scene import CAMERAS, scene
+from tests.samples import detections, person
 
 MS = 1_000_000
 PEOPLE = np.array([[4.0, 0.9, 0.85], [3.2, -0.4, 0.85], [5.0, -1.7, 0.85]])
@@ -85,11 +86,9 @@ def test_velocity_in_metres_per_second():
 
 def _detections(camera: str, seq: int, stamp: int, boxes, loc) -> m.Detections:
     dets = [
-        m.Detection(
-            class_id=0,
-            label="person",
-            score=0.9,
-            box=[float(v) for v in b],
+        person(
+            b,
+            0.9,
             position_m=p.tolist() if ok else None,
             size_m=s.tolist() if ok else None,
             position_frame=loc.frame if ok else "",
@@ -97,20 +96,7 @@ def _detections(camera: str, seq: int, stamp: int, boxes, loc) -> m.Detections:
         )
         for b, p, s, c, ok in zip(boxes, loc.position_m, loc.size_m, loc.confidence, loc.valid)
     ]
-    return m.Detections(
-        camera_id=camera,
-        seq=seq,
-        stamp_ns=stamp,
-        width=640,
-        height=480,
-        model="t",
-        instance="t",
-        preprocess_ms=0,
-        inference_ms=0,
-        postprocess_ms=0,
-        publish_ns=0,
-        detections=dets,
-    )
+    return detections(dets, camera, seq, stamp, model="t", instance="t")
 
 
 @pytest.mark.parametrize("with_depth", [True, False])

@@ -17,6 +17,7 @@ from shared.procs import free_port
 from shared.service import Service
 from shared.settings import CommonSettings, UsageError
 from tests.depth.scene import CAMERA_INFO, camera_pose, extrinsics_text, scene
+from tests.samples import detections, person
 
 STAMP = 1_700_000_000_000_000_000
 PERIOD = 100_000_000
@@ -68,21 +69,7 @@ def _send_depth(session, camera: str, stamp: int, depth: np.ndarray) -> None:
 
 
 def _detections(camera: str, stamp: int, boxes) -> m.Detections:
-    dets = [m.Detection(class_id=0, label="person", score=0.9, box=list(b)) for b in boxes]
-    return m.Detections(
-        camera_id=camera,
-        seq=0,
-        stamp_ns=stamp,
-        width=640,
-        height=480,
-        model="t",
-        instance="t",
-        preprocess_ms=0,
-        inference_ms=0,
-        postprocess_ms=0,
-        publish_ns=0,
-        detections=dets,
-    )
+    return detections([person(b, 0.9) for b in boxes], camera, stamp_ns=stamp, model="t", instance="t")
 
 
 def _wait(condition, timeout=5.0):

@@ -13,6 +13,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from shared import messages as m
 from tests.ros2.stand_in import DET_DDS, DET_HASH, VISION_MSGS
+from tests.samples import detections, person
 
 TS = get_typestore(Stores.ROS2_HUMBLE)
 TS.register({k: v for name, text in VISION_MSGS.items() for k, v in get_types_from_msg(text, name).items()})
@@ -32,20 +33,8 @@ VARIANTS = {
 
 
 def _detections(seq: int) -> m.Detections:
-    return m.Detections(
-        camera_id="cam0",
-        seq=seq,
-        stamp_ns=1_700_000_000_000_000_000 + seq,
-        width=640,
-        height=480,
-        model="x",
-        instance="t",
-        preprocess_ms=0,
-        inference_ms=0,
-        postprocess_ms=0,
-        publish_ns=0,
-        detections=[m.Detection(class_id=0, label="person", score=0.5, box=[1, 2, 11, 22])],
-    )
+    stamp = 1_700_000_000_000_000_000 + seq
+    return detections([person([1, 2, 11, 22], 0.5)], seq=seq, stamp_ns=stamp, model="x", instance="t")
 
 
 def _tokens(mesh, domain: int) -> list[str]:

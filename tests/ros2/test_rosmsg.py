@@ -10,6 +10,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from shared import messages as m
 from shared import rosmsg
+from tests.samples import detections, person
 
 STAMP = 1794873813091001820
 JAZZY = get_typestore(Stores.ROS2_JAZZY)  # an independent store for the standard messages
@@ -119,23 +120,8 @@ def test_image_msg_views_the_frame_and_serialises_with_one_copy(bgr):
 
 
 def _results():
-    dets = m.Detections(
-        camera_id="cam0",
-        seq=4,
-        stamp_ns=STAMP,
-        width=640,
-        height=480,
-        model="yolox",
-        instance="d",
-        preprocess_ms=0,
-        inference_ms=0,
-        postprocess_ms=0,
-        publish_ns=0,
-        detections=[
-            m.Detection(class_id=0, label="person", score=0.9, box=[10, 20, 110, 220]),
-            m.Detection(class_id=39, label="bottle", score=0.5, box=[300, 100, 320, 160]),
-        ],
-    )
+    bottle = m.Detection(class_id=39, label="bottle", score=0.5, box=[300, 100, 320, 160])
+    dets = detections([person([10, 20, 110, 220], 0.9), bottle], seq=4, stamp_ns=STAMP, model="yolox")
     tracks = m.Tracks(
         camera_id="cam0",
         seq=4,

@@ -16,6 +16,7 @@ from shared.geometry import Intrinsics, StaticTransform
 from shared.settings import UsageError
 from tests.ros2.stand_in import VISION_MSGS
 from tests.ros2.test_rosmsg import STAMP, _image
+from tests.samples import detections, person
 
 JAZZY = get_typestore(Stores.ROS2_JAZZY)
 JAZZY.register({k: v for name, text in VISION_MSGS.items() for k, v in get_types_from_msg(text, name).items()})
@@ -23,32 +24,11 @@ Q = tuple(Rotation.from_euler("xyz", [-90, 0, -90], degrees=True).as_quat())  # 
 
 
 def _detection(position=None, **kw):
-    return m.Detection(
-        class_id=0,
-        label="person",
-        score=0.9,
-        box=[10.0, 20.0, 30.0, 60.0],
-        position_m=position,
-        size_m=[0.5, 1.7] if position else None,
-        **kw,
-    )
+    return person([10.0, 20.0, 30.0, 60.0], 0.9, position_m=position, size_m=[0.5, 1.7] if position else None, **kw)
 
 
 def _dets(*objects):
-    return m.Detections(
-        camera_id="cam0",
-        seq=1,
-        stamp_ns=STAMP,
-        width=640,
-        height=480,
-        model="yolox",
-        instance="d",
-        preprocess_ms=0,
-        inference_ms=0,
-        postprocess_ms=0,
-        publish_ns=0,
-        detections=list(objects),
-    )
+    return detections(objects, seq=1, stamp_ns=STAMP, model="yolox")
 
 
 def _info(**kw):
