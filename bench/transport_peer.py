@@ -23,6 +23,7 @@ import zenoh
 from shared import messages as m
 from shared.frames import frame_image
 from shared.service import declare_publisher
+from tests.samples import bgr_frame
 
 W, H = 640, 480
 
@@ -101,16 +102,7 @@ def publish(args) -> None:
             if args.mode == "raw":
                 pub.put(img.tobytes(), attachment=struct.pack("q", stamp))
             else:
-                frame = m.Frame(
-                    camera_id="bench",
-                    seq=seq,
-                    stamp_ns=stamp,
-                    width=W,
-                    height=H,
-                    encoding="bgr8",
-                    data=memoryview(img).cast("B"),
-                    publish_ns=stamp,
-                )
+                frame = bgr_frame(img, "bench", seq, stamp, publish_ns=stamp)
                 # As the camera does: the header rides in the attachment.
                 pub.put(m.encode(frame), attachment=m.encode(m.FrameHeader(seq, stamp)))
         time.sleep(0.5)
