@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 from bench.common import Row, assets_dir, median
-from shared.procs import ManagedProcess, stop_all, visionmesh, wait_for
+from shared.procs import wait_for
 
 BENCH = "scale"
 HOSTS = ["router", "camera", "det-a", "det-b", "tracking"]
@@ -41,71 +41,25 @@ def netns_unavailable() -> str | None:
 
 def measure(frames: int, log_dir: Path) -> dict:
     """One lossless run of ``frames`` frames; bytes sent and received per frame, per host."""
-    from tests.deploy.netns import Hosts, observer_argv
+    from tests.deploy.netns import Hosts, Services
 
-    procs: list[ManagedProcess] = []
-    with Hosts(HOSTS) as hosts:
-        router = f"tcp/{hosts.address('router')}:7447"
-        flags = ["--no-multicast-scouting", "--no-shm", "--log-level", "warning"]
-
-        def start(host: str, name: str, *args: str, connect: bool = True) -> ManagedProcess:
-            argv = visionmesh(*args, *flags, *(["-e", router] if connect else []))
-            procs.append(ManagedProcess(name, hosts.run_in(host, argv), log_dir))
-            return procs[-1]
-
-        try:
-            start("router", "router", "router", "-l", router, connect=False)
-            ready, result = log_dir / "ready.json", log_dir / "result.json"
-            ready.unlink(missing_ok=True)
-            procs.append(
-                ManagedProcess(
-                    "observer",
-                    hosts.run_in(
-                        "tracking",
-                        observer_argv(router, ready, result, 120, "detector=2", "tracker=1"),
-                    ),
-                    log_dir,
-                )
-            )
-            start("tracking", "tracker", "tracker", "--flow", "lossless")
-            for replica in ("det-a", "det-b"):
-                start(
-                    replica,
-                    replica,
-                    "detector",
-                    "--flow",
-                    "lossless",
-                    "--instance",
-                    replica,
-                    "--workers",
-                    "1",
-                    "--threads",
-                    "1",
-                    "--assets",
-                    str(assets_dir()),
-                )
-            wait_for(ready.exists, 90, 0.2, procs=[procs[1]], what="two detectors and the tracker")
-            before = {h: hosts.traffic(h) for h in HOSTS}
-            camera = start(
-                "camera",
-                "camera",
-                "camera",
-                "--source",
-                str(assets_dir() / VIDEO),
-                "--flow",
-                "lossless",
-                "--max-frames",
-                str(frames),
-                "--no-loop",
-            )
-            started = time.monotonic()
-            code = camera.wait(120)  # it exits once the tracker has every frame
-            took = time.monotonic() - started
-            after = {h: hosts.traffic(h) for h in HOSTS}
-            if code != 0:
-                raise RuntimeError(f"the camera exited with {code}:\n{camera.log_tail()}")
-        finally:
-            stop_all(procs)
+    with Hosts(HOSTS) as hosts, Services(hosts, log_dir, "--log-level", "warning") as services:
+        ready, result = log_dir / "ready.json", log_dir / "result.json"
+        ready.unlink(missing_ok=True)
+        observer = services.observer("tracking", ready, result, 120, "detector=2", "tracker=1")
+        services.start("tracking", "tracker", "tracker", "--flow", "lossless")
+        services.lossless_detectors(
+            ["det-a", "det-b"], "--workers", "1", "--threads", "1", "--assets", str(assets_dir())
+        )
+        wait_for(ready.exists, 90, 0.2, procs=[observer], what="two detectors and the tracker")
+        before = {h: hosts.traffic(h) for h in HOSTS}
+        camera = services.lossless_camera("camera", assets_dir() / VIDEO, frames)
+        started = time.monotonic()
+        code = camera.wait(120)  # it exits once the tracker has every frame
+        took = time.monotonic() - started
+        after = {h: hosts.traffic(h) for h in HOSTS}
+        if code != 0:
+            raise RuntimeError(f"the camera exited with {code}:\n{camera.log_tail()}")
     sent = {h: (after[h][1] - before[h][1]) / frames for h in HOSTS}
     received = {h: (after[h][0] - before[h][0]) / frames for h in HOSTS}
     return {"sent": sent, "received": received, "fps": frames / took}

@@ -23,6 +23,8 @@ from pathlib import Path
 
 import pytest
 
+from shared.procs import ManagedProcess, stop_all, visionmesh
+
 SUBNET = "10.231.0"
 
 
@@ -106,6 +108,49 @@ class Hosts:
         self.created.clear()
         left = [ns for ns in _ip("netns", "list").stdout.split() if ns.startswith(self.tag + "-")]
         assert not left, f"namespaces left behind: {left}"
+
+
+class Services:
+    """``with Services(hosts, log_dir) as services:`` visionmesh processes on the hosts: a router on
+    host ``router`` (port 7447) that the others connect to, all with ``--no-multicast-scouting
+    --no-shm`` (namespaces still share /dev/shm, separate machines do not) and ``flags``; each
+    stopped by its PID, the last started first, when the block ends."""
+
+    def __init__(self, hosts: Hosts, log_dir: Path, *flags: str):
+        self.hosts = hosts
+        self.log_dir = log_dir
+        self.router = f"tcp/{hosts.address('router')}:7447"
+        self.flags = ["--no-multicast-scouting", "--no-shm", *flags]
+        self.procs: list[ManagedProcess] = []
+
+    def __enter__(self) -> Services:
+        self.start("router", "router", "router", "-l", self.router, connect=False)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        stop_all(self.procs)
+
+    def run(self, host: str, name: str, argv: list[str]) -> ManagedProcess:
+        """``argv`` inside ``host``, its output in ``<log_dir>/<name>.log``."""
+        self.procs.append(ManagedProcess(name, self.hosts.run_in(host, argv), self.log_dir))
+        return self.procs[-1]
+
+    def start(self, host: str, name: str, *args: str, connect: bool = True) -> ManagedProcess:
+        """``visionmesh ARGS`` inside ``host``, connected to the router unless ``connect`` is False."""
+        return self.run(host, name, visionmesh(*args, *self.flags, *(["-e", self.router] if connect else [])))
+
+    def observer(self, host: str, ready: Path, result: Path, timeout: float, *waits: str) -> ManagedProcess:
+        return self.run(host, "observer", observer_argv(self.router, ready, result, timeout, *waits))
+
+    def lossless_detectors(self, replicas: list[str], *args: str) -> None:
+        """A lossless detector on each host of ``replicas``, named (and instanced) as its host."""
+        for replica in replicas:
+            self.start(replica, replica, "detector", "--flow", "lossless", "--instance", replica, *args)
+
+    def lossless_camera(self, host: str, video: Path, frames: int) -> ManagedProcess:
+        """The camera sending the first ``frames`` frames of ``video`` lossless, once (no loop)."""
+        args = ["--source", str(video), "--flow", "lossless", "--max-frames", str(frames), "--no-loop"]
+        return self.start(host, "camera", "camera", *args)
 
 
 def observer_argv(router: str, ready: Path, result: Path, timeout: float, *waits: str) -> list[str]:

@@ -17,8 +17,8 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from tests.deploy.netns import Hosts, observer_argv, require_netns
-from tests.harness import Proc, visionmesh
+from shared.procs import wait_for
+from tests.deploy.netns import Hosts, Services, require_netns
 
 FRAMES = 120
 FRAME_BYTES = 768 * 432 * 3
@@ -27,83 +27,27 @@ HOSTS = ["router", "camera", "det-a", "det-b", "tracking"]  # the tracker and th
 VIDEO = "videos/one-by-one-person-detection.mp4"
 
 
-def _wait_for(path: Path, procs: list[Proc], timeout: float) -> None:
-    deadline = time.monotonic() + timeout
-    while not path.exists():
-        dead = [p for p in procs if not p.alive()]
-        assert not dead and time.monotonic() < deadline, "\n".join(
-            f"--- {p.name} (exit {p.popen.returncode})\n{p.log()[-2000:]}" for p in (dead or procs)
-        )
-        time.sleep(0.2)
-
-
 def test_lossless_across_hosts_splits_one_camera_between_two_replicas(shared_data: Path, tmp_path: Path):
     require_netns()
-    procs: list[Proc] = []
-    with Hosts(HOSTS) as hosts:
-        router = f"tcp/{hosts.address('router')}:7447"
-        zenoh_flags = ["--no-multicast-scouting", "--no-shm"]
-
-        def start(host: str, name: str, *args: str, connect: bool = True) -> Proc:
-            argv = visionmesh(*args, *zenoh_flags, *(["-e", router] if connect else []))
-            procs.append(Proc(name, hosts.run_in(host, argv), tmp_path))
-            return procs[-1]
-
-        try:
-            start("router", "router", "router", "-l", router, connect=False)
-            ready, result = tmp_path / "ready.json", tmp_path / "result.json"
-            observer = Proc(
-                "observer",
-                hosts.run_in(
-                    "tracking",
-                    observer_argv(router, ready, result, 50, "detector=2", "tracker=1", "monitor=1"),
-                ),
-                tmp_path,
-            )
-            procs.append(observer)
-            summary = tmp_path / "summary.json"
-            start("tracking", "tracker", "tracker", "--flow", "lossless")
-            monitor = start(
-                "tracking", "monitor", "monitor", "--http", "", "--summary-json", str(summary), "--exit-at-end"
-            )
-            for replica in ("det-a", "det-b"):
-                start(
-                    replica,
-                    replica,
-                    "detector",
-                    "--flow",
-                    "lossless",
-                    "--instance",
-                    replica,
-                    "--threads",
-                    "1",
-                    "--assets",
-                    str(shared_data),
-                )
-            _wait_for(ready, procs, 45)
-            print("live before the camera starts:", ready.read_text())
-            before = {h: hosts.traffic(h) for h in HOSTS}
-            camera = start(
-                "camera",
-                "camera",
-                "camera",
-                "--source",
-                str(shared_data / VIDEO),
-                "--flow",
-                "lossless",
-                "--max-frames",
-                str(FRAMES),
-                "--no-loop",
-            )
-            started = time.monotonic()
-            assert camera.wait(50) == 0, camera.log()[-3000:]  # it exits once nothing is in flight
-            took = time.monotonic() - started
-            assert observer.wait(30) == 0, observer.log()[-3000:]
-            assert monitor.wait(30) == 0, monitor.log()[-3000:]  # it exits once it wrote the summary
-            after = {h: hosts.traffic(h) for h in HOSTS}
-        finally:
-            for proc in reversed(procs):
-                proc.stop()
+    with Hosts(HOSTS) as hosts, Services(hosts, tmp_path) as services:
+        ready, result = tmp_path / "ready.json", tmp_path / "result.json"
+        observer = services.observer("tracking", ready, result, 50, "detector=2", "tracker=1", "monitor=1")
+        summary = tmp_path / "summary.json"
+        services.start("tracking", "tracker", "tracker", "--flow", "lossless")
+        monitor = services.start(
+            "tracking", "monitor", "monitor", "--http", "", "--summary-json", str(summary), "--exit-at-end"
+        )
+        services.lossless_detectors(["det-a", "det-b"], "--threads", "1", "--assets", str(shared_data))
+        wait_for(ready.exists, 45, 0.2, procs=services.procs, what="both replicas, the tracker and the monitor")
+        print("live before the camera starts:", ready.read_text())
+        before = {h: hosts.traffic(h) for h in HOSTS}
+        camera = services.lossless_camera("camera", shared_data / VIDEO, FRAMES)
+        started = time.monotonic()
+        assert camera.wait(50) == 0, camera.log()[-3000:]  # it exits once nothing is in flight
+        took = time.monotonic() - started
+        assert observer.wait(30) == 0, observer.log()[-3000:]
+        assert monitor.wait(30) == 0, monitor.log()[-3000:]  # it exits once it wrote the summary
+        after = {h: hosts.traffic(h) for h in HOSTS}
 
     seen = json.loads(result.read_text())
     per_seq = Counter(seq for seq, _ in seen["detections"])
