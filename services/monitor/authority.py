@@ -1,0 +1,76 @@
+"""The counts the monitor takes from their authorities, so that a restarted monitor misses
+none: the camera's end-of-stream status (frames in) and the tracker's status (frames tracked,
+unique objects, the camera's end as the tracker heard it).
+
+A mixin of Monitor (service.py), which owns ``cameras``, ``camera_frames``,
+``tracker_counts``, ``skipped`` and ``end_seen_ns``, and answers ``camera``.
+"""
+
+from __future__ import annotations
+
+import time
+
+from shared import messages as m
+
+
+class AuthorityCounts:
+    def _on_authority(self, status: m.Status) -> None:
+        """What the camera and the tracker say they did: the counts a restarted monitor missed."""
+        if status.service == "tracker":
+            for key, value in status.counters.items():
+                kind, _, rest = key.partition(".")
+                if kind == "tracked":
+                    self.tracker_counts.setdefault(rest, {})["tracked"] = value
+                    self.tracker_counts[rest]["stream"] = status.info.get(f"stream.{rest}", "")
+                elif kind == "end_seq":
+                    # The camera's end of stream as the tracker heard it: a monitor that started
+                    # after the camera had ended and gone learns of the end here.
+                    cam = self.camera(rest)
+                    if cam.end_of_stream_seq is None:
+                        cam.end_of_stream_seq = value
+                        self.end_seen_ns[rest] = time.time_ns()
+                    self.camera_frames.setdefault(rest, (status.info.get(f"stream.{rest}", ""), value + 1))
+                elif kind in ("unique", "unique_total"):
+                    camera_id, _, label = rest.partition(".")
+                    self.tracker_counts.setdefault(camera_id, {}).setdefault(kind, {})[label] = value
+        elif status.service == "camera" and status.state == "end_of_stream":
+            try:
+                frames = int(status.info.get("frames", "-1"))
+            except ValueError:
+                return
+            camera_id = status.info.get("camera_id", status.instance)
+            self.camera_frames[camera_id] = (status.info.get("stream", ""), frames)
+
+    def _with_authority(self, camera_id: str, snap: dict) -> dict:
+        """A camera's snapshot with the authorities' counts where they know more (a restart)."""
+        frames = self.camera_frames.get(camera_id)
+        told = self.tracker_counts.get(camera_id, {})
+        # The run these counts are about: the one we saw frames of, or, for a monitor that
+        # started after the last frame, the one the camera (or the tracker) names.
+        stream = (
+            self.cameras[camera_id].stages["frame"].seqs.stream
+            or (frames[0] if frames else "")
+            or told.get("stream", "")
+        )
+        if frames is not None and frames[0] in ("", stream) and frames[1] >= 0:
+            snap["frames_in"] = max(snap["frames_in"], frames[1])
+        if told.get("stream", stream) in ("", stream) and "tracked" in told:
+            snap["frames_tracked"] = max(snap["frames_tracked"], told["tracked"])
+            snap["frames_detected"] = max(snap["frames_detected"], told["tracked"])
+        # Unique objects: this camera run's (a looping source starts a run per loop) from the
+        # tracker when it has told us, and since start from the events and the tracker alike.
+        since_start = dict(snap["unique"])
+        for label, n in told.get("unique_total", {}).items():
+            since_start[label] = max(since_start.get(label, 0), n)
+        snap["unique_since_start"] = {k: v for k, v in sorted(since_start.items()) if v}
+        if told.get("stream", stream) in ("", stream) and "unique" in told:
+            snap["unique"] = {k: v for k, v in sorted(told["unique"].items()) if v}
+        snap["frames_skipped"] = self.skipped.get(camera_id, 0)
+        if snap.get("end_of_stream_seq") is not None:
+            expected = snap["end_of_stream_seq"] + 1
+            snap["lost"] = {
+                "frame": expected - snap["frames_in"],
+                "detections": max(0, snap["frames_in"] - snap["frames_detected"] - snap["frames_skipped"]),
+                "tracks": max(0, snap["frames_detected"] - snap["frames_tracked"]),
+            }
+        return snap

@@ -1,0 +1,38 @@
+"""The monitor's settings (``visionmesh monitor --help``) and its ``--http`` address."""
+
+from __future__ import annotations
+
+from shared.settings import CommonSettings, UsageError, doc
+
+
+class MonitorSettings(CommonSettings, kw_only=True, forbid_unknown_fields=True):
+    http: doc(str, "web view, /metrics, /api/stats and /healthz at HOST:PORT ('' for none)") = "127.0.0.1:8080"
+    window_s: doc(float, "sliding window for rates and latency percentiles", gt=0) = 10.0
+    view_fps: doc(float, "rate of the annotated web view", gt=0, le=30) = 5.0
+    events_log: doc(str, "JSON Lines events log, rotated ('' for none)") = ""
+    events_log_max_mb: doc(float, "rotate the events log at this size", gt=0) = 10.0
+    recent_events: doc(int, "events kept for the web view", ge=1) = 100
+    summary_json: doc(str, "write the end-of-run summary here") = ""
+    exit_at_end: doc(bool, "exit once every finite camera's run is summarised") = False
+    end_timeout_s: doc(float, "after end of stream, wait this long at most for the last tracks", gt=0) = 30.0
+    dashboard: doc(bool | None, "terminal dashboard (default: on a TTY; else periodic log lines)") = None
+    stats_log_s: doc(float, "period of the stats log lines when there is no dashboard (0: none)", ge=0) = 5.0
+    # Bounds: what hostile but valid traffic can make the monitor keep; what is cut is counted.
+    max_cameras: doc(int, "cameras tracked at once; more are refused (cameras_refused)", ge=1) = 64
+    camera_ttl_s: doc(float, "a camera silent this long is forgotten (not before its run's summary)", gt=0) = 60.0
+    max_services: doc(int, "service instances tracked at once (services_refused)", ge=1) = 256
+    max_labels: doc(int, "distinct labels in /metrics and /api/stats; the rest are 'other'", ge=1) = 200
+    recent_events_mb: doc(float, "thumbnail bytes kept with the recent events", gt=0) = 8.0
+    max_thumbnail_kb: doc(float, "a larger event thumbnail is not kept (thumbnails_dropped)", gt=0) = 256.0
+    allowed_hosts: doc(
+        list[str],
+        "Host header names the web server answers besides loopback names, IP"
+        " addresses, its own address and host name (DNS-rebinding guard; '*': any)",
+    ) = []  # noqa: RUF012
+
+
+def parse_http(address: str) -> tuple[str, int]:
+    host, sep, port = address.rpartition(":")
+    if not sep or not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise UsageError(f"invalid setting http: {address!r}, expected HOST:PORT")
+    return host.strip("[]") or "0.0.0.0", int(port)
