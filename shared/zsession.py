@@ -20,6 +20,7 @@ import json
 import logging
 import re
 import socket
+from collections.abc import Sequence
 
 import zenoh
 
@@ -80,13 +81,6 @@ def _local_address_towards(endpoint: str) -> str | None:
     return None if ipaddress.ip_address(local).is_loopback else local
 
 
-def _json5_value(text: str):
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError:
-        return text  # a bare string, as zenoh's examples accept
-
-
 def build_config(s: CommonSettings) -> zenoh.Config:
     if s.config:
         try:
@@ -125,8 +119,46 @@ def build_config(s: CommonSettings) -> zenoh.Config:
         key, sep, value = entry.partition(":")
         if not sep or not key:
             raise UsageError(f"bad --cfg {entry!r}: expected KEY:VALUE")
-        insert(key, _json5_value(value))
+        insert_cfg(conf, key, value)
     return conf
+
+
+def closed_config(
+    *,
+    listen: Sequence[str] = (),
+    connect: Sequence[str] = (),
+    mode: str = "peer",
+    shm: bool = True,
+    cfg: Sequence[str] = (),
+) -> zenoh.Config:
+    """The config of ``-m MODE -l LISTEN -e CONNECT --no-multicast-scouting [--no-shm] --cfg ...``:
+    for the sessions that the launcher, bench and tests open themselves, so that they are built
+    as a service builds its own. A peer given no ``listen`` listens on loopback (closed_listen)."""
+    settings = CommonSettings(
+        zenoh_mode=mode, listen=list(listen), connect=list(connect), multicast_scouting=False, shm=shm, cfg=list(cfg)
+    )
+    return build_config(settings)
+
+
+_BARE_WORD = re.compile(r"[\w.+@~/-]+")
+
+
+def insert_cfg(conf: zenoh.Config, key: str, text: str) -> None:
+    """Insert ``--cfg KEY:VALUE``: VALUE is JSON5, handed to zenoh as zenoh-python's examples do
+    (``transport/link/tx:{lease: 5000}``). A bare word zenoh refuses is taken as a string, so
+    ``mode:client`` works unquoted. Anything else zenoh refuses is a one-line UsageError."""
+    try:
+        conf.insert_json5(key, text)
+        return
+    except Exception as exc:  # noqa: BLE001  zenoh raises ZError with a multi-line text
+        error = exc
+    if _BARE_WORD.fullmatch(text):
+        try:
+            conf.insert_json5(key, json.dumps(text))
+            return
+        except Exception as exc:  # noqa: BLE001
+            error = exc
+    raise UsageError(f"bad Zenoh config {key}={text}: {zenoh_error_text(error)}") from None
 
 
 def _tls_config(s: CommonSettings) -> dict:
@@ -178,4 +210,8 @@ def zenoh_error_text(exc: BaseException) -> str:
     inner = re.search(r'msg: "((?:[^"\\]|\\.)*)"', line) or re.fullmatch(r'Str\("(.*)"\)', line)
     if inner:
         line = inner.group(1).replace('\\"', '"')
+    if "\\n" in line:  # a JSON5 parse error drawn over lines: " --> 1:9\n  |\n1 | {lease: }\n ... = expected ..."
+        where = re.match(r"\s*--> (\d+:\d+)", line)
+        notes = [part.strip()[2:] for part in line.split("\\n") if part.strip().startswith("= ")]
+        line = "not JSON5" + (f" at {where.group(1)}" if where else "") + (f": {notes[0]}" if notes else "")
     return line[:200]

@@ -177,7 +177,12 @@ CASES = [
     (
         "zenoh config value",
         (*CAM, "--source", "synthetic", "--cfg", "mode:bogus"),
-        "bad Zenoh config mode='bogus': unknown variant `bogus`, expected one of",
+        "bad Zenoh config mode=bogus: unknown variant `bogus`, expected one of",
+    ),
+    (
+        "zenoh config not JSON5",
+        (*CAM, "--source", "synthetic", "--cfg", "transport/link/tx:{{lease: }}"),  # {{ }}: the table is formatted
+        "bad Zenoh config transport/link/tx={{lease: }}: not JSON5 at 1:9: expected ",
     ),
     ("bad instance", (*CAM, "--source", "synthetic", "--instance", "a/b"), "invalid instance 'a/b'"),
     (
