@@ -10,6 +10,8 @@ import time
 
 import psutil
 
+from shared.procs import wait_for
+
 DURATION_S = float(os.environ.get("VISIONMESH_OVERLOAD_S", "60"))
 WARMUP_S = 10.0
 
@@ -23,6 +25,27 @@ def monitor_stats(mesh) -> dict:
     return next(json.loads(r.ok.payload.to_string()) for r in replies if r.ok)["cameras"]["cam0"]
 
 
+def flowing(mesh, min_frames: int):
+    """The detector's status once it has detected ``min_frames`` frames and published its inference
+    gauge, and tracks of them have reached the monitor: the whole pipeline is running."""
+    status = mesh.stats("detector", "det")
+    if status.counters.get("frames_detected", 0) < min_frames or "inference_ms_mean" not in status.gauges:
+        return None
+    replies = mesh.session.get("vm/monitor/stats", timeout=3)
+    cameras = next((json.loads(r.ok.payload.to_string()) for r in replies if r.ok), {}).get("cameras", {})
+    return status if cameras.get("cam0", {}).get("frames_tracked", 0) > 0 else None
+
+
+def caught_up(mesh):
+    """The monitor's view once every frame the detector detected has been tracked by the tracker and
+    seen by the monitor (the camera has stopped, so the detector's count no longer moves). The
+    tracker's ``work_done`` is refreshed with its reorder counters, so they are up to date too."""
+    detected = mesh.stats("detector", "det").counters.get("frames_detected", 0)
+    tracked = mesh.stats("tracker", "trk").counters.get("work_done", 0)
+    cam = monitor_stats(mesh)
+    return cam if cam["frames_detected"] == detected == tracked else None
+
+
 def test_overload_live_flow(mesh, shared_data):
     det = mesh.start("detector", "detector", "--instance", "det", "--threads", "1", "--assets", str(shared_data))
     trk = mesh.start("tracker", "tracker", "--instance", "trk")
@@ -31,22 +54,27 @@ def test_overload_live_flow(mesh, shared_data):
         mesh.wait_ready(service, instance, proc=proc)
     # The detector's capacity, measured first on a gentle stream.
     probe = mesh.start("probe", "camera", "--source", "synthetic", "--fps", "30")
-    time.sleep(4)
-    inference_ms = mesh.stats("detector", "det").gauges["inference_ms_mean"]
+    status = wait_for(lambda: flowing(mesh, min_frames=60), 60, step=0.2)
+    assert status is not None, f"{det.log_tail()}\n{trk.log_tail()}\n{mon.log_tail()}"
+    inference_ms = status.gauges["inference_ms_mean"]
     probe.stop()
     capacity = 1000.0 / inference_ms
     fps = min(3 * capacity, 200)
     cam = mesh.start("camera", "camera", "--source", "synthetic", "--fps", f"{fps:.1f}")
     mesh.wait_ready("camera", "cam0", proc=cam)
-    time.sleep(WARMUP_S)
+    time.sleep(WARMUP_S)  # the load itself: memory is measured only after it has run a while
     procs = {"camera": cam, "detector": det, "tracker": trk, "monitor": mon}
     start_rss = {name: rss_mb(p) for name, p in procs.items()}
-    time.sleep(DURATION_S)
+    time.sleep(DURATION_S)  # the load itself: the overload runs this long
     end_rss = {name: rss_mb(p) for name, p in procs.items()}
     stats = monitor_stats(mesh)
     cam.stop()
-    time.sleep(1.5)  # let the last detections reach the tracker and the monitor
-    final = monitor_stats(mesh)
+    final = wait_for(lambda: caught_up(mesh), 30, step=0.2)
+    assert final is not None, (
+        f"the last detections never reached the tracker and the monitor: detector "
+        f"{mesh.stats('detector', 'det').counters}, tracker {mesh.stats('tracker', 'trk').counters}, "
+        f"monitor {monitor_stats(mesh)}"
+    )
     det_counters = mesh.stats("detector", "det").counters
     trk_counters = mesh.stats("tracker", "trk").counters
     lat = stats["latency_ms"]["detections"]
