@@ -14,6 +14,7 @@ import pytest
 import zenoh
 
 from shared import messages as m
+from shared.procs import wait_for
 from shared.settings import CommonSettings
 from shared.zsession import build_config
 from tests.harness import REPO, Proc, client_config, free_port, visionmesh
@@ -132,24 +133,33 @@ def test_only_certified_services_reach_the_router(tls_mesh):
     ports = [
         c.laddr.port for c in psutil.Process(good.pid).net_connections(kind="tcp") if c.status == psutil.CONN_LISTEN
     ]
-    leaked = {port: plain_frames(port) for port in ports}
+    leaked = {port: plain_frames(port, frames) for port in ports}
     print(f"TLS: the camera listens on {ports}; frames over plain TCP {leaked}")
     assert not any(leaked.values()), leaked
 
 
-def plain_frames(port: int) -> int:
-    """Frames a plain-TCP peer gets in 2 s from whatever listens on ``port``."""
+def plain_frames(port: int, certified, frames: int = 15) -> int:
+    """Frames a plain-TCP peer gets from whatever listens on ``port`` while ``certified`` (a
+    subscriber over TLS) gets ``frames`` more: time enough for a leak to show."""
     try:
         session = zenoh.open(client_config(f"tcp/127.0.0.1:{port}", "peer"))
     except Exception:
         return 0
     with session:
         sub = session.declare_subscriber("vm/*/frame", zenoh.handlers.FifoChannel(64))
-        time.sleep(2.0)
-        n = 0
-        while sub.try_recv() is not None:
-            n += 1
-        return n
+        plain, over_tls = [0], [0]
+        while certified.try_recv() is not None:  # only frames sent from now on count
+            pass
+
+        def leaked_or_enough_sent() -> bool:
+            while sub.try_recv() is not None:
+                plain[0] += 1
+            while certified.try_recv() is not None:
+                over_tls[0] += 1
+            return plain[0] > 0 or over_tls[0] >= frames
+
+        assert wait_for(leaked_or_enough_sent, 20, step=0.02), "the certified camera stopped sending"
+        return plain[0]
 
 
 @pytest.mark.parametrize("who", ["rogue", "anonymous"])
