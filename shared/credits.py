@@ -103,6 +103,8 @@ class CreditLedger:
 
     # -- consumers -----------------------------------------------------------------------------
     def on_credit(self, credit: Credit, now: float) -> None:
+        """Take a consumer's Credit: its free slots, workers and what it received, and each seq it
+        has done (once, for the assignment it answers); a consumer first heard of is added."""
         consumer = self.consumers.get(credit.consumer)
         if consumer is None:
             consumer = self.consumers[credit.consumer] = _Consumer()
@@ -148,6 +150,7 @@ class CreditLedger:
         return best
 
     def assign(self, name: str, seq: int, now: float) -> None:
+        """Record that frame ``seq`` went to consumer ``name`` at ``now``."""
         consumer = self.consumers[name]
         consumer.sent += 1
         consumer.last_assigned = now
@@ -166,6 +169,8 @@ class CreditLedger:
         return sorted(consumer.inflight)
 
     def deadline(self, consumer: _Consumer) -> float:
+        """How long ``consumer`` may hold a frame before it is handed on: ``deadline_factor``
+        times its measured time a frame, and at least ``min_deadline_s``."""
         measured = consumer.service_s or 0.0
         return max(self.min_deadline_s, self.deadline_factor * measured)
 
@@ -233,9 +238,11 @@ class CreditLedger:
         return seq >= self.retired_below and seq not in self.owner and seq not in self.detected
 
     def in_flight(self) -> int:
+        """Frames assigned and not yet done."""
         return len(self.owner)
 
     def unretired(self) -> int:
+        """Frames the camera must still keep: in flight, or done but not yet retired."""
         return len(self.owner) + len(self.detected)
 
     def usable(self) -> bool:
@@ -259,6 +266,8 @@ class CreditGiver:
         self.done: deque[int] = deque(maxlen=keep_done)
 
     def on_frame(self, stream: str, seq: int | None = None) -> None:
+        """A frame of ``stream`` arrived (a new stream starts the counts again); a seq sent again
+        is not done until it is done again."""
         if stream != self.stream:  # a new camera run: counting starts again
             self.stream, self.received, self.holding = stream, 0, 0
             self.done.clear()
@@ -268,10 +277,13 @@ class CreditGiver:
             self.done.remove(seq)
 
     def on_done(self, seq: int) -> None:
+        """Frame ``seq`` is done: its slot is free, and the next credit says so."""
         self.holding = max(0, self.holding - 1)
         self.done.append(seq)
 
     def credit(self) -> Credit:
+        """The Credit to send now: the window's free slots, the workers, and what this stream has
+        received and done."""
         return Credit(
             camera_id=self.camera_id,
             consumer=self.consumer,

@@ -38,10 +38,13 @@ class Candidates:
         return len(self.scores)
 
     def take(self, idx: np.ndarray) -> Candidates:
+        """The candidates at ``idx`` (indices or a boolean mask), in that order."""
         return Candidates(self.boxes[idx], self.scores[idx], self.class_ids[idx])
 
 
 def num_anchors(input_w: int, input_h: int, strides: Iterable[int] = STRIDES) -> int:
+    """Anchor points of a YOLOX-style head on an ``input_w`` x ``input_h`` input: one per cell of
+    each stride's grid."""
     return sum((input_w // s) * (input_h // s) for s in strides)
 
 

@@ -16,6 +16,8 @@ from shared.settings import UsageError
 
 
 class MotionGating:
+    """The motion gate's subscriptions and skips (a mixin of DetectorService)."""
+
     def _open_gate(self, session: zenoh.Session):
         """--motion-gate: the gate's book, fed by Motion and Tracks (the callbacks only record)."""
         if self.s.flow == "lossless":

@@ -36,6 +36,8 @@ class LetterboxTransform:
     src_h: int
 
     def to_source(self, boxes: np.ndarray, clip: bool = True) -> np.ndarray:
+        """``boxes`` (N, 4) x1, y1, x2, y2 in the model's input, in the source image's pixels
+        (clipped to the image unless ``clip`` is False)."""
         return boxes_to_source(boxes, self, clip=clip)
 
 

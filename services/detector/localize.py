@@ -145,6 +145,8 @@ class DepthLocalizer:
                 det.depth_confidence = float(confidence)
 
     def intrinsics(self, info: m.CameraInfo, width: int, height: int) -> Intrinsics:
+        """The camera's intrinsics for a ``width`` x ``height`` image (its camera_info's, scaled
+        where the image was resized), cached per camera and size."""
         key = (info.camera_id, width, height)
         intr = self._intrinsics.get(key)
         if intr is None:
@@ -182,5 +184,6 @@ class DepthLocalizer:
             c[f"depth_{reason}"] = sum(p.misses[reason] for p in pairers)
 
     def close(self) -> None:
+        """Undeclare its subscribers."""
         for sub in self._subs:
             sub.undeclare()

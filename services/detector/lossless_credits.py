@@ -13,6 +13,8 @@ from shared.credits import CreditGiver
 
 
 class LosslessCredits:
+    """Credits given to each camera (a mixin of DetectorService)."""
+
     def _on_camera(self, sample: zenoh.Sample) -> None:
         try:
             _, camera_id = self.svc.keys.parse_service(sample.key_expr)

@@ -35,6 +35,7 @@ class Timings:
 
     @property
     def total_ms(self) -> float:
+        """Preprocess, inference and postprocess together, in milliseconds."""
         return self.preprocess_ms + self.inference_ms + self.postprocess_ms
 
 
@@ -52,9 +53,12 @@ class Detections:
         return len(self.scores)
 
     def label(self, class_id: int) -> str:
+        """The name of ``class_id``, or the id as text where the model has no name for it."""
         return self.labels[class_id] if 0 <= class_id < len(self.labels) else str(class_id)
 
     def to_list(self) -> list[dict]:
+        """One JSON-ready dict a detection (class_id, label, score, box), the box rounded to
+        0.01 px and the score to 1e-4."""
         boxes = np.round(self.boxes.astype(np.float64), 2).tolist()
         scores = np.round(self.scores.astype(np.float64), 4).tolist()
         return [
@@ -330,6 +334,8 @@ class Detector:
         return self._letterbox(image_bgr)
 
     def infer(self, tensor: np.ndarray) -> np.ndarray:
+        """The model's raw output for one input tensor from ``preprocess`` or a ``preprocessor()``;
+        safe to call from several threads at once (the workers share one session)."""
         return self.session.run(self._fetch, {self._feed_name: tensor})[0]
 
     def postprocess(
@@ -342,6 +348,18 @@ class Detector:
         max_det: int = 300,
         classes: Iterable[int] | None = None,
     ) -> Detections:
+        """The detections in ``output``, in the source image's pixels: decoded for the model's
+        family, filtered and suppressed.
+
+        Args:
+            output: the model's raw output (``infer``).
+            transform: the letterbox that made its input, to map the boxes back.
+            score: the lowest score kept.
+            iou: NMS overlap above which the lower-scored box goes.
+            agnostic: NMS across classes (True) or within each class.
+            max_det: the most detections kept, best first.
+            classes: keep only these class ids (None: all).
+        """
         cand = decode.postprocess(
             output,
             self.family,

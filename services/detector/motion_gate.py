@@ -141,6 +141,7 @@ class GateBook:
         return cam
 
     def on_motion(self, msg: m.Motion, now_s: float) -> None:
+        """Record a frame's Motion (safe from a Zenoh callback) and wake a frame waiting for it."""
         boxes = tuple(tuple(b) for b in msg.boxes)
         info = MotionInfo(msg.seq, bool(boxes), boxes, (msg.width, msg.height))
         with self._cond:
@@ -150,12 +151,15 @@ class GateBook:
             self._cond.notify_all()
 
     def on_tracks(self, msg: m.Tracks) -> None:
+        """Record that the camera had a track at this stamp: the gate stays open ``hold_s`` after it."""
         if msg.tracks:
             with self._cond:
                 cam = self._camera(msg.camera_id)
                 cam.last_track_ns = max(cam.last_track_ns or 0, msg.stamp_ns)
 
     def on_inferred(self, camera_id: str, stamp_ns: int, best_score: float) -> None:
+        """Record an inference's best score: a confident one (``confirm_score``) keeps the gate
+        open ``hold_s`` after it."""
         if best_score >= self.config.confirm_score:
             with self._cond:
                 cam = self._camera(camera_id)

@@ -16,6 +16,8 @@ from shared import messages as m
 
 
 class ReplicaSplit:
+    """Which frames are this replica's (a mixin of DetectorService)."""
+
     def _on_replica(self, sample: zenoh.Sample) -> None:
         try:
             _, instance = self.svc.keys.parse_service(sample.key_expr)

@@ -20,7 +20,10 @@ from shared.rates import RateWindow
 
 
 class WorkerPool:
+    """The detector's worker threads (a mixin of DetectorService)."""
+
     def run(self) -> int:
+        """Start the workers, refresh credits and gauges until stopped, then join the workers."""
         self.svc.ready()
         n = self.workers
         if self.lossless:

@@ -14,6 +14,8 @@ from shared import messages as m
 
 
 class AuthorityCounts:
+    """The counts the camera and the tracker report (a mixin of Monitor)."""
+
     def _on_authority(self, status: m.Status) -> None:
         """What the camera and the tracker say they did: the counts a restarted monitor missed."""
         if status.service == "tracker":

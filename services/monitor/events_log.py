@@ -75,6 +75,7 @@ class EventsLog:
         return True
 
     def close(self) -> None:
+        """Close the log file."""
         self._handler.close()
 
 
@@ -90,6 +91,8 @@ class RecordingPointer:
         self.recorders: dict[str, tuple[str, int, float]] = {}  # instance -> file, start, seen
 
     def on_status(self, status: m.Status) -> None:
+        """Follow a recorder's Status: where its output starts while it is ready, forgotten once
+        it is not."""
         if status.service != "tool" or "output_start_ns" not in status.info:
             return
         if status.state != "ready":

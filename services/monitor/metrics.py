@@ -39,14 +39,17 @@ class CopiedCounter(Collector):
         registry.register(self)
 
     def labels(self, *values: str) -> _Setter:
+        """The series with these label values, to ``.set(total)``."""
         return _Setter(self.values, tuple(values))
 
     def remove_where(self, label: str, value: str) -> None:
+        """Drop every series whose ``label`` is ``value`` (a forgotten camera)."""
         i = self.labelnames.index(label)
         for key in [k for k in self.values if k[i] == value]:
             del self.values[key]
 
     def collect(self):
+        """The series, for the registry (prometheus_client calls it)."""
         family = CounterMetricFamily(self.name, self.doc, labels=self.labelnames)
         for labels, value in sorted(self.values.items()):
             family.add_metric(list(labels), value)
@@ -62,6 +65,7 @@ class _Setter:
 
 
 def package_version() -> str:
+    """visionmesh's installed version, or 'unknown' where it is not installed."""
     try:
         return version("visionmesh")
     except PackageNotFoundError:
@@ -154,6 +158,8 @@ class Metrics:
                 self.rss.labels(status.service, status.instance).set(usage[1])
 
     def stage(self, camera: str, stage: str, latency_s: float, gap: int) -> None:
+        """Count a message of ``stage`` from ``camera``, its latency, and ``gap`` frames newly missing
+        before it."""
         self.frames.labels(camera, stage).inc()
         self.latency.labels(camera, stage).observe(max(latency_s, 0.0))
         if gap > 0:  # a late arrival can close a gap; a counter only goes up
@@ -179,4 +185,5 @@ class Metrics:
         self.skipped.remove_where("camera", camera)
 
     def exposition(self) -> bytes:
+        """Every metric in the Prometheus text format, for /metrics."""
         return generate_latest(self.registry)

@@ -16,7 +16,10 @@ from services.monitor.stats import CameraStats
 
 
 class RunEnd:
+    """The monitor's main loop and end-of-run summary (a mixin of Monitor)."""
+
     def run(self) -> int:
+        """Serve until stopped, or, with ``--exit-at-end``, until every finite run is summarised."""
         self.start()
         dashboard = self.s.dashboard if self.s.dashboard is not None else sys.stdout.isatty()
         last_print = 0.0
@@ -52,6 +55,7 @@ class RunEnd:
         return tracked and cam.events.get("new", 0) <= cam.events.get("end", 0)
 
     def write_summary(self) -> dict:
+        """Print each camera's end-of-run summary, write it to ``--summary-json`` if set, return it."""
         self.summary_written = True
         snap = self.snapshot()
         summary = {

@@ -32,6 +32,7 @@ class MonitorSettings(CommonSettings, kw_only=True, forbid_unknown_fields=True):
 
 
 def parse_http(address: str) -> tuple[str, int]:
+    """``--http`` as (host, port), an empty host meaning every interface; UsageError if malformed."""
     host, sep, port = address.rpartition(":")
     if not sep or not port.isdigit() or not 0 <= int(port) <= 65535:
         raise UsageError(f"invalid setting http: {address!r}, expected HOST:PORT")

@@ -75,6 +75,7 @@ class CameraSpace:
         self.trails: dict[int, deque] = {}
 
     def on_camera_info(self, info) -> None:
+        """Take the camera's pose in the base frame from its CameraInfo."""
         self.pose = CameraPose.of(info)
 
     def on_tracks(self, tracks: list) -> None:

@@ -25,6 +25,7 @@ class SlidingWindow:
         self.samples: deque[tuple[int, float]] = deque(maxlen=max_samples)
 
     def add(self, now_ns: int, value: float = 0.0) -> None:
+        """Record a sample (a value, or only an arrival) at ``now_ns``."""
         self.samples.append((now_ns, value))
 
     def _prune(self, now_ns: int) -> None:
@@ -32,6 +33,7 @@ class SlidingWindow:
             self.samples.popleft()
 
     def rate(self, now_ns: int) -> float:
+        """Samples a second over the window ending at ``now_ns``; 0.0 with fewer than two."""
         self._prune(now_ns)
         if len(self.samples) < 2:
             return 0.0
@@ -39,6 +41,8 @@ class SlidingWindow:
         return (len(self.samples) - 1) / span if span > 0 else 0.0
 
     def percentiles(self, now_ns: int, qs=(50, 95, 99)) -> dict[str, float]:
+        """The window's values at the percentiles ``qs`` (``p50``...) and their ``mean``; {}
+        when the window is empty."""
         self._prune(now_ns)
         if not self.samples:
             return {}
@@ -108,6 +112,7 @@ class SeqCounter:
 
     @property
     def gaps(self) -> int:
+        """Seqs never seen between the first and the last seen, summed over the camera's runs."""
         open_gaps = 0 if self.last is None else self.last - self.first + 1 - self._segment
         return self._closed_gaps + open_gaps
 
@@ -124,6 +129,8 @@ class StageStats:
         self.latency_ms = SlidingWindow(self.window_s)
 
     def add(self, seq: int, stamp_ns: int, now_ns: int, stream: str = "") -> bool:
+        """Count a message of this stage, its arrival and its latency from ``stamp_ns``; False
+        (nothing counted) for a duplicate seq."""
         if not self.seqs.add(seq, stream):
             return False
         self.arrivals.add(now_ns)
@@ -152,14 +159,18 @@ class CameraStats:
         self.space = CameraSpace()  # its pose and its tracks' 3D positions
 
     def on_frame(self, seq: int, stamp_ns: int, now_ns: int, stream: str = "") -> None:
+        """Count a frame header arriving at ``now_ns``, its latency from ``stamp_ns``."""
         self.stages["frame"].add(seq, stamp_ns, now_ns, stream)
 
     def on_detections(self, msg, now_ns: int) -> None:
         # Latency from when the camera read the frame: a recorded source's stamp is media time.
+        """Count a Detections and its inference time (a duplicate seq: nothing)."""
         if self.stages["detections"].add(msg.seq, msg.frame_read_ns or msg.stamp_ns, now_ns, msg.stream):
             self.inference_ms.add(now_ns, msg.inference_ms)
 
     def on_tracks(self, msg, now_ns: int) -> None:
+        """Count a Tracks (a duplicate seq: nothing); keep it as the latest for the view, with
+        the trail of each track's centre, and place its tracks in space."""
         if not self.stages["tracks"].add(msg.seq, msg.frame_read_ns or msg.stamp_ns, now_ns, msg.stream):
             return
         self.active_tracks = sum(1 for t in msg.tracks if t.state == "tracked")
@@ -186,6 +197,8 @@ class CameraStats:
                 self._unique_beyond[label] = self._unique_beyond.get(label, 0) + 1
 
     def unique_counts(self) -> dict[str, int]:
+        """Distinct objects seen per label (by tracker run and track id), sorted by label, those
+        past the per-label cap included."""
         return {label: len(ids) + self._unique_beyond.get(label, 0) for label, ids in sorted(self.unique.items())}
 
     def finished(self) -> bool:
@@ -196,6 +209,7 @@ class CameraStats:
         )
 
     def snapshot(self, now_ns: int) -> dict:
+        """The camera's statistics at ``now_ns``, JSON-ready: its entry in /api/stats."""
         stages = {}
         for name, st in self.stages.items():
             stages[name] = {
@@ -252,6 +266,8 @@ class ServiceState:
     last_status: object = None
 
     def snapshot(self) -> dict:
+        """The instance, JSON-ready: up or down, restarts, and its last Status's state, host,
+        counters and gauges."""
         st = self.last_status
         return {
             "service": self.service,
@@ -293,6 +309,8 @@ class Services:
         return self.by_key[key]
 
     def on_token(self, service: str, instance: str, alive: bool, now_ns: int) -> None:
+        """A liveliness token came (``alive``) or went; a return counts as a restart. Nothing for
+        an instance past the cap (counted in ``refused``)."""
         st = self._get(service, instance, now_ns)
         if st is None:
             return
@@ -303,9 +321,11 @@ class Services:
             st.up, st.changed_ns = alive, now_ns
 
     def on_status(self, status, now_ns: int | None = None) -> None:
+        """Keep the instance's latest Status (nothing for one past the cap)."""
         st = self._get(status.service, status.instance, status.stamp_ns if now_ns is None else now_ns)
         if st is not None:
             st.last_status = status
 
     def snapshot(self) -> list[dict]:
+        """Every instance's snapshot, sorted by (service, instance)."""
         return [s.snapshot() for _, s in sorted(self.by_key.items())]

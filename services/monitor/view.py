@@ -21,7 +21,10 @@ VIEW_IDLE_S = 10.0
 
 
 class AnnotatedView:
+    """The monitor's annotated view (a mixin of Monitor)."""
+
     def latest_jpeg(self, camera_id: str) -> bytes | None:
+        """The camera's latest annotated picture (None before the first); asking keeps it drawn."""
         self.view_wanted[camera_id] = time.monotonic()
         return self.jpeg.get(camera_id)
 

@@ -58,6 +58,7 @@ class MotionConfig:
 
     @property
     def threshold(self) -> int:
+        """The grey-level change above which a pixel moves: ``101 - sensitivity`` (100 to 1)."""
         return 101 - self.sensitivity
 
 
@@ -70,6 +71,7 @@ class MotionResult:
 
     @property
     def moving(self) -> bool:
+        """Whether anything moved (at least one motion box)."""
         return len(self.boxes) > 0
 
 

@@ -33,6 +33,7 @@ class CameraState:
     """Unique objects per class of this camera's earlier runs."""
 
     def to_state(self) -> dict:
+        """The state as builtins only, for a checkpoint; ``from_state`` reads it back."""
         return {
             "tracker": self.tracker.to_state(),
             "events": self.events.to_state(),
@@ -48,6 +49,8 @@ class CameraState:
 
     @classmethod
     def from_state(cls, state: dict, reorder: Reorderer) -> CameraState:
+        """The camera state that ``to_state`` saved, carrying on with ``reorder`` (a fresh
+        reorderer, set to the saved next seq)."""
         reorder.next_seq = state["next_seq"]
         held = deque((0.0, msgspec.convert(ev, ObjectEvent)) for ev in state["held"])
         events = EventBuilder.from_state(state["events"])

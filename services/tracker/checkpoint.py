@@ -18,6 +18,8 @@ from shared import messages as m
 
 
 class Checkpointing:
+    """Restore, checkpoints and Acks (a mixin of TrackerService)."""
+
     def _restore(self) -> None:
         """The run, the event ids, the cameras and the history a checkpoint and its journal keep
         (a fresh run where there is none, or where it is unreadable)."""

@@ -57,10 +57,13 @@ class Durability:
         return (state if isinstance(state, dict) else None), list(events.values())
 
     def save(self, state: dict) -> None:
+        """Replace the checkpoint with ``state`` atomically; nothing where durability is off."""
         if self.enabled:
             checkpoint.save(self.checkpoint_path, state)
 
     def journal(self, event: m.TrackEvent) -> None:
+        """Append ``event`` to the journal and flush it; a kill loses at most a torn last record,
+        which ``load`` skips. Nothing where durability is off."""
         if not self.enabled:
             return
         if self._journal is None:
@@ -82,6 +85,7 @@ class Durability:
             self.journal(event)
 
     def close(self) -> None:
+        """Close the journal (a later ``journal`` opens it again)."""
         if self._journal is not None:
             self._journal.close()
             self._journal = None

@@ -110,6 +110,7 @@ class SequenceRun:
 
     @property
     def fps(self) -> float:
+        """Tracker updates a second (inf where no time was measured)."""
         return self.updates / self.update_s if self.update_s > 0 else float("inf")
 
 
@@ -143,6 +144,7 @@ def read_detections(path: str | Path) -> dict[int, FrameDetections]:
 
 
 def read_seqinfo(path: str | Path) -> SeqInfo:
+    """A MOTChallenge seqinfo.ini; MotError where it is unreadable or lacks a field."""
     cp = configparser.ConfigParser()
     try:
         if not cp.read(path):
@@ -216,6 +218,8 @@ def write_results(path: str | Path, rows: np.ndarray) -> None:
 
 
 def half_val_frames(n_frames: int) -> range:
+    """The frames (1-based) that the MOT17 half-val protocol tracks and scores in a sequence of
+    ``n_frames``: ``N//2 + 2`` to ``N``."""
     return range(n_frames // 2 + 2, n_frames + 1)
 
 
@@ -258,6 +262,7 @@ _FLAGS = {
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The ``visionmesh mot`` command line."""
     parser.add_argument(
         "det", nargs="+", type=Path, metavar="DET.txt", help="MOTChallenge detections (frame,id,x,y,w,h,score,...)"
     )
@@ -305,6 +310,8 @@ def _fail(msg: str) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
+    """``visionmesh mot``: its exit status; a MotError or OSError ends it with a one-line error
+    (exit 2)."""
     try:
         return _run(args)
     except MotError as e:

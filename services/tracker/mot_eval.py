@@ -162,6 +162,8 @@ def _metrics(raw: dict) -> Metrics:
 
 
 def format_table(rows: Sequence[tuple[str, Metrics]]) -> str:
+    """A fixed-width text table, a row a sequence: HOTA, MOTA and IDF1 in percent, IDSW, FP, FN
+    and the tracker's ids."""
     head = f"{'sequence':<14}{'HOTA':>7}{'MOTA':>7}{'IDF1':>7}{'IDSW':>6}{'FP':>7}{'FN':>7}{'IDs':>6}"
     body = [
         f"{n:<14}{100 * m.HOTA:7.2f}{100 * m.MOTA:7.2f}{100 * m.IDF1:7.2f}{m.IDSW:6d}"

@@ -21,6 +21,8 @@ THUMBNAIL_WAIT_S = 0.5
 
 
 class TrackPublishing:
+    """Detections applied, Tracks and events published (a mixin of TrackerService)."""
+
     def _apply(self, state: CameraState, msg: m.Detections) -> None:
         detections = msg.detections
         if len(detections) > self.s.max_detections:  # the best ones: the cost grows with n squared

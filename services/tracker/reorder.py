@@ -81,6 +81,9 @@ class Reorderer:
         return bool(recent) and min(recent) > seq
 
     def pop_ready(self, now: float) -> list:
+        """The items now ready, in seq order: those next in sequence, and those past a gap given
+        up on (live: every recent source is past it; too many held; or the oldest held
+        ``max_delay_s``). Gaps given up on are counted in ``stats.gaps``."""
         ready = []
         if self.next_seq is None and (not self._buffer or not self._start(now)):
             return ready
@@ -111,4 +114,5 @@ class Reorderer:
         return ready
 
     def pending(self) -> int:
+        """How many items are held."""
         return len(self._buffer)

@@ -103,5 +103,6 @@ class Spatial:
         return counts
 
     def reset(self) -> None:
+        """Restart the cross-camera unique counts; objects still in view count again when next seen."""
         for fusion in self.fusions.values():
             fusion.reset()

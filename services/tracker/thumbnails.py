@@ -49,4 +49,5 @@ class ThumbnailFetcher:
             self.pending.discard(ident)
 
     def done(self, ident: tuple[str, int]) -> None:
+        """The fetch for ``ident`` is over (answered or not): another may be asked for."""
         self.pending.discard(ident)
