@@ -12,6 +12,7 @@ import xxhash
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from shared import messages as m
+from shared.procs import wait_for
 from tests.ros2.stand_in import DET_DDS, DET_HASH, VISION_MSGS
 from tests.samples import detections, person
 
@@ -113,9 +114,12 @@ def test_images_only_while_subscribed_raw_and_compressed(mesh):
         encoding="bgr8",
         data=memoryview(pixels).cast("B"),
     )
-    mesh.session.put("vm/cam0/frame", m.encode(frame), encoding=m.Frame.wire_encoding())
-    time.sleep(0.5)
+    frames = mesh.session.declare_publisher("vm/cam0/frame", encoding=m.Frame.wire_encoding())
+    frames.put(m.encode(frame))
+    # The bridge's answer comes after the router has told our session of every subscriber it knows
+    # (the same link, in order): none may be on the frames yet.
     assert mesh.stats("bridge", "ros2").counters.get("images_sent", 0) == 0
+    assert not frames.matching_status.matching, "the bridge subscribed to frames with no ROS subscriber"
     comp_hash = "RIHS01_15640771531571185e2efc8a100baf923961a4d15d5569652e6cb6691e8e371a"
     raw, comp = [], []
     subs = [
@@ -129,11 +133,13 @@ def test_images_only_while_subscribed_raw_and_compressed(mesh):
     ]
     deadline = time.monotonic() + 15
     while (not raw or not comp) and time.monotonic() < deadline:
-        mesh.session.put("vm/cam0/frame", m.encode(frame), encoding=m.Frame.wire_encoding())
+        frames.put(m.encode(frame))
         time.sleep(0.1)
+    subscribed = wait_for(lambda: frames.matching_status.matching, 5)  # the check above could see one
     for sub in subs:
         sub.undeclare()
     assert raw and comp, bridge.log()
+    assert subscribed, "matching never showed the bridge's subscriber to the frames"
     image = TS.deserialize_cdr(raw[0], "sensor_msgs/msg/Image")
     assert image.encoding == "bgr8" and np.array_equal(image.data.reshape(48, 64, 3), pixels)
     assert image.header.stamp.sec == 1_700_000_000 and image.header.stamp.nanosec == 123_456_789
