@@ -10,6 +10,8 @@ import numpy as np
 import pytest
 import zenoh
 
+from shared.procs import wait_for
+
 FRAME_ENCODING = "application/msgpack;visionmesh.Frame/1"
 CREDIT_ENCODING = "application/msgpack;visionmesh.Credit/1"
 
@@ -133,10 +135,14 @@ def test_live_file_loops_at_its_end(mesh, tmp_path):
     write_video(video, 10)
     cam = mesh.start("camera", "camera", "--source", str(video), "--fps", "50")
     mesh.wait_ready("camera", "cam0", proc=cam)
-    time.sleep(2.0)
-    counters = mesh.stats("camera", "cam0").counters
-    print(f"10-frame file at 50 fps for 2 s: {counters.get('frames_published')} frames, {counters.get('loops')} loops")
-    assert counters.get("frames_published", 0) >= 40 and counters.get("loops", 0) >= 3
+
+    def looped_thrice():
+        counters = mesh.stats("camera", "cam0").counters
+        return counters if counters.get("frames_published", 0) >= 40 and counters.get("loops", 0) >= 3 else None
+
+    counters = wait_for(looped_thrice, 20, step=0.1)
+    assert counters, (mesh.stats("camera", "cam0").counters, cam.log_tail())
+    print(f"10-frame file at 50 fps: {counters.get('frames_published')} frames, {counters.get('loops')} loops")
 
 
 def test_lossless_waits_for_credits_and_splits_work(mesh, tmp_path):
@@ -144,7 +150,9 @@ def test_lossless_waits_for_credits_and_splits_work(mesh, tmp_path):
     write_video(video, 60)
     cam = mesh.start("camera", "camera", "--source", str(video), "--flow", "lossless", "--no-loop")
     mesh.wait_ready("camera", "cam0", proc=cam)
-    time.sleep(1.0)  # nobody gives credit: nothing may be sent, nothing lost
+    # Nobody gives credit: the camera says it waits, and has sent nothing (so lost nothing).
+    status = wait_for(lambda: (st := mesh.stats("camera", "cam0")).info.get("waiting") == "a detector" and st, 20)
+    assert status and status.counters.get("frames_published", 0) == 0, cam.log_tail()
     a = PlainCreditConsumer(mesh.session, name="a", work_s=0.01)
     b = PlainCreditConsumer(mesh.session, name="b", work_s=0.01)
     assert cam.wait(60) == 0, cam.log()
