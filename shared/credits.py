@@ -58,6 +58,9 @@ class _Consumer:
 
 @dataclass
 class LedgerStats:
+    """What a CreditLedger has counted: deadlines missed, consumers expired, frames detected
+    again and stale Acks."""
+
     deadline_missed: int = 0
     consumers_expired: int = 0
     redetect: int = 0

@@ -30,6 +30,8 @@ FAMILIES = ("yolox", "yolox_decoded", "ultralytics", "end2end")
 
 @dataclass(frozen=True, slots=True)
 class Candidates:
+    """Detections before they are mapped to the source image: boxes in the model's input."""
+
     boxes: np.ndarray  # (N, 4) float32 x1, y1, x2, y2
     scores: np.ndarray  # (N,) float32
     class_ids: np.ndarray  # (N,) int64

@@ -46,6 +46,9 @@ def _any_reading(image: np.ndarray) -> bool:
 
 
 class DepthLocalizer:
+    """Fills each detection's 3D position and size from the depth image paired with its
+    frame, in the base frame of the camera's extrinsics; a camera without depth is left alone."""
+
     def __init__(
         self,
         session: zenoh.Session,

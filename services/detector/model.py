@@ -24,11 +24,13 @@ class ModelError(Exception):
 
 
 class UnknownClassError(ModelError, ValueError):
-    pass
+    """A class name (``--classes``) the model does not have."""
 
 
 @dataclass(slots=True)
 class Timings:
+    """How long each stage of one ``detect`` took, in milliseconds."""
+
     preprocess_ms: float = 0.0
     inference_ms: float = 0.0
     postprocess_ms: float = 0.0
@@ -41,6 +43,8 @@ class Timings:
 
 @dataclass(slots=True)
 class Detections:
+    """One image's detections in its own pixels, best first, with the model's labels."""
+
     boxes: np.ndarray  # (N, 4) float32 x1, y1, x2, y2 in source pixels, clipped
     scores: np.ndarray  # (N,) float32, best first
     class_ids: np.ndarray  # (N,) int64

@@ -33,6 +33,8 @@ REASONS = ("motion", "track", "detection", "keepalive", "unknown")
 
 @dataclass(frozen=True)
 class GateConfig:
+    """When the gate lets a frame be inferred (``--keepalive-fps``, ``--motion-hold-s``...)."""
+
     keepalive_fps: float = 1.0  # inferences a second on a still scene (0: none)
     hold_s: float = 1.5  # keep inferring this long after a track or a confident detection
     confirm_score: float = 0.7  # a detection this sure keeps the next frames (tracker's new_track)
@@ -42,6 +44,8 @@ class GateConfig:
 
 @dataclass(frozen=True)
 class MotionInfo:
+    """What the gate keeps of one frame's Motion."""
+
     seq: int
     moving: bool
     boxes: tuple[tuple[float, float, float, float], ...] = ()

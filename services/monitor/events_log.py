@@ -23,6 +23,9 @@ from shared import messages as m
 
 
 class EventsLog:
+    """The JSON Lines events log: rotated at ``max_bytes``, each event (per tracker run and id)
+    written once, across restarts too."""
+
     MAX_RUNS = 10_000
     """Tracker runs remembered, the least recently written forgotten first (an event of a run
     forgotten that long ago would be written again)."""

@@ -87,6 +87,8 @@ def process_usage(pid: int) -> tuple[float, int] | None:
 
 
 class Metrics:
+    """The monitor's Prometheus metrics, in a registry of their own (/metrics)."""
+
     def __init__(self):
         self.registry = CollectorRegistry()
         r = self.registry

@@ -119,6 +119,8 @@ class SeqCounter:
 
 @dataclass
 class StageStats:
+    """One stage's (frame, detections or tracks) seqs, arrival rate and latency."""
+
     window_s: float = 10.0
     seqs: SeqCounter = field(default_factory=SeqCounter)
     arrivals: SlidingWindow = field(init=False)
@@ -139,6 +141,9 @@ class StageStats:
 
 
 class CameraStats:
+    """Everything the monitor measures of one camera: per stage, events, unique objects,
+    tracks for the view."""
+
     MAX_IDS_PER_LABEL = 100_000
     """Distinct objects remembered per label; beyond it each ``new`` event counts once more."""
 
@@ -257,6 +262,8 @@ def _rounded(d: dict[str, float]) -> dict[str, float]:
 
 @dataclass
 class ServiceState:
+    """What the monitor knows of one service instance: up or down, restarts, last Status."""
+
     service: str
     instance: str
     up: bool = False

@@ -64,6 +64,8 @@ class MotionConfig:
 
 @dataclass(frozen=True)
 class MotionResult:
+    """What moved in one frame."""
+
     boxes: np.ndarray  # (k, 4) float x1 y1 x2 y2 in source pixels, largest first
     moving_fraction: float  # share of the unmasked pixels that changed (before dilation)
     edge_density: float | None = None  # share of edge pixels (Canny), when asked for

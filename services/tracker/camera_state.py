@@ -14,6 +14,8 @@ from services.tracker.reorder import Reorderer
 
 @dataclass
 class CameraState:
+    """All the tracker keeps of one camera, checkpointed as a whole (to_state/from_state)."""
+
     tracker: ByteTracker
     events: EventBuilder
     reorder: Reorderer

@@ -25,6 +25,8 @@ __all__ = ["ObjectEvent", "EventBuilder"]
 
 @dataclass(frozen=True)
 class ObjectEvent:
+    """A 'new', 'update' or 'end' of one tracked object, with what was seen of it so far."""
+
     kind: str  # "new" | "update" | "end"
     camera_id: str
     seq: int  # the frame that produced the event

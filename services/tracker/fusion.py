@@ -76,12 +76,17 @@ class _Object:
 
 @dataclass(frozen=True)
 class FusedEvent:
+    """An object of several cameras appearing, updated or ending."""
+
     kind: str  # "new" | "update" | "end"
     object_id: int
     cameras: tuple[str, ...]  # every camera that saw the object, first one first
 
 
 class CameraFusion:
+    """Tracks of the cameras in one base frame that are one object (same label, within
+    ``tolerance_m`` at the same time), so that each object counts once."""
+
     def __init__(self, tolerance_m: float = 0.5, max_dt_s: float = 1.0):
         if tolerance_m < 0 or max_dt_s < 0:
             raise ValueError("tolerance_m and max_dt_s must be >= 0")

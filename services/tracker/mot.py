@@ -82,6 +82,8 @@ PROG = "visionmesh track-mot"
 
 @dataclass(frozen=True)
 class FrameDetections:
+    """One frame's detections from a MOTChallenge det.txt."""
+
     boxes: np.ndarray  # (N, 4) x1 y1 x2 y2
     scores: np.ndarray  # (N,)
     class_ids: np.ndarray  # (N,) int, 0 for MOT files (one class)
@@ -89,6 +91,8 @@ class FrameDetections:
 
 @dataclass(frozen=True)
 class SeqInfo:
+    """A sequence's seqinfo.ini."""
+
     name: str
     frame_rate: float
     seq_length: int
@@ -98,12 +102,16 @@ class SeqInfo:
 
 @dataclass(frozen=True)
 class GroundTruth:
+    """A MOTChallenge gt.txt."""
+
     rows: np.ndarray  # (K, 8) frame, id, x, y, w, h, consider-flag, class
     mot15: bool  # no class column: every row is a pedestrian
 
 
 @dataclass(frozen=True)
 class SequenceRun:
+    """The tracker's output on one sequence (MOTChallenge rows) and the time it took."""
+
     rows: np.ndarray  # (K, 6) frame, id, x, y, w, h
     update_s: float  # time spent inside tracker.update only
     updates: int

@@ -29,6 +29,8 @@ class MotError(Exception):
 
 @dataclass(frozen=True)
 class Metrics:
+    """TrackEval's scores of one sequence, or of several combined."""
+
     HOTA: float
     DetA: float
     AssA: float
@@ -88,6 +90,8 @@ def box_iou_xywh(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class EvalResult:
+    """A sequence's metrics, with TrackEval's raw results for combining."""
+
     metrics: Metrics
     raw: dict  # TrackEval's per-metric result dicts, for combine()
 

@@ -16,6 +16,8 @@ from dataclasses import dataclass, field
 
 @dataclass
 class ReorderStats:
+    """What a Reorderer has counted: late and duplicate items, gaps given up on, jumps."""
+
     late: int = 0
     duplicates: int = 0
     gaps: int = 0
@@ -26,6 +28,10 @@ class ReorderStats:
 
 @dataclass
 class Reorderer:
+    """Puts items back in seq order: holds those that come early, releases them in order, and
+    gives a missing seq up after ``max_delay_s`` or ``max_count`` held (live: once every
+    source is past it; lossless: ``wait_for_gaps``, only the window)."""
+
     max_delay_s: float = 0.5
     max_count: int = 32
     wait_for_gaps: bool = False

@@ -21,6 +21,9 @@ _NAN3 = (float("nan"),) * 3
 
 
 class Spatial:
+    """The tracker's 3D state: per camera the tracks' positions and velocities, per base frame
+    one count across its cameras."""
+
     def __init__(self, tolerance_m: float = 0.5, max_dt_s: float = 1.0):
         self.tolerance_m, self.max_dt_s = tolerance_m, max_dt_s
         self.fusions: dict[str, CameraFusion] = {}  # frame -> the fusion of its cameras

@@ -17,6 +17,9 @@ MAX_PENDING = 64
 
 
 class ThumbnailFetcher:
+    """Asks cameras for the crops of tracked objects, one at a time per track, the replies
+    going to the tracker's inbox."""
+
     def __init__(self, session: zenoh.Session, keys: Keys, inbox, counters, timeout_s: float = 1.0):
         self.session = session
         self.keys = keys
