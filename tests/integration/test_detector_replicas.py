@@ -6,6 +6,8 @@ import time
 
 import msgspec
 
+from shared.procs import wait_for
+
 VIDEO = "videos/one-by-one-person-detection.mp4"
 
 
@@ -49,24 +51,32 @@ def start_replicas(mesh, shared_data, names, workers=2):
     return procs
 
 
+def gather(inbox, seen: list) -> list:
+    """``seen``, with what has arrived since moved into it."""
+    seen.extend(drain(inbox))
+    return seen
+
+
+def start_camera(mesh, shared_data, frames: int):
+    """A finite lossless run of ``frames`` frames of the video."""
+    argv = ["--source", str(shared_data / VIDEO), "--flow", "lossless", "--no-loop", "--max-frames", str(frames)]
+    return mesh.start("camera", "camera", *argv)
+
+
+def finish(cam, sub, inbox, frames: int, seen: list) -> list:
+    """``seen`` and the rest of the detections, once the camera has ended its run and a detection
+    of each of its ``frames`` seqs is here (the camera ends when every frame is done, but a
+    detection may still be on its way then)."""
+    assert cam.wait(120) == 0, cam.log()
+    wait_for(lambda: len({seq for _, seq, _ in gather(inbox, seen)}) >= frames, 10)
+    sub.undeclare()
+    return gather(inbox, seen)
+
+
 def lossless_run(mesh, shared_data, frames):
     """(arrival, seq, instance) of every detection of a finite lossless camera run."""
     sub, inbox = collect_detections(mesh.session)
-    cam = mesh.start(
-        "camera",
-        "camera",
-        "--source",
-        str(shared_data / VIDEO),
-        "--flow",
-        "lossless",
-        "--no-loop",
-        "--max-frames",
-        str(frames),
-    )
-    assert cam.wait(120) == 0, cam.log()
-    time.sleep(0.5)
-    sub.undeclare()
-    return drain(inbox)
+    return finish(start_camera(mesh, shared_data, frames), sub, inbox, frames, [])
 
 
 def test_two_replicas_split_the_frames_exactly_once(mesh, shared_data):
@@ -82,28 +92,12 @@ def test_two_replicas_split_the_frames_exactly_once(mesh, shared_data):
 def test_killing_a_replica_hands_its_frames_to_the_other(mesh, shared_data):
     a, b = start_replicas(mesh, shared_data, ["det-a", "det-b"])
     sub, inbox = collect_detections(mesh.session)
-    cam = mesh.start(
-        "camera",
-        "camera",
-        "--source",
-        str(shared_data / VIDEO),
-        "--flow",
-        "lossless",
-        "--no-loop",
-        "--max-frames",
-        "240",
-    )
+    cam = start_camera(mesh, shared_data, 240)
     seen = []
-    deadline = time.monotonic() + 60
-    while len(seen) < 80 and time.monotonic() < deadline:
-        seen += drain(inbox)
-        time.sleep(0.02)
+    wait_for(lambda: len(gather(inbox, seen)) >= 80, 60, step=0.02)
     a.kill9()
     killed_at = time.monotonic()
-    assert cam.wait(120) == 0, cam.log()
-    time.sleep(0.5)
-    sub.undeclare()
-    seen += drain(inbox)
+    seen = finish(cam, sub, inbox, 240, seen)
     after = [(t, seq, inst) for t, seq, inst in seen if t > killed_at]
     assert after and all(inst == "det-b" for t, _, inst in after if t > killed_at + 0.2)
     seqs = collections.Counter(seq for _, seq, _ in seen)
