@@ -105,13 +105,13 @@ def wait_for(predicate, timeout: float, step: float = 0.05, *, what: str = "", p
         for proc in procs:
             if not proc.alive():
                 raise RuntimeError(
-                    f"{proc.name} exited with {proc.popen.returncode} before {what or 'the condition'}:\n"
+                    f"{proc.name} exited with {proc.popen.returncode} while waiting for {what or 'a condition'}:\n"
                     + proc.log_tail()
                 )
         if time.monotonic() >= deadline:
             if what:
                 tails = "".join(f"\n--- {p.name}\n{p.log_tail()}" for p in procs)
-                raise RuntimeError(f"no {what} within {timeout:g} s{tails}")
+                raise RuntimeError(f"timed out after {timeout:g} s waiting for {what}{tails}")
             return None
         time.sleep(step)
 
