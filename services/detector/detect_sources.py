@@ -30,29 +30,35 @@ class DetectError(Exception):
 
 @dataclass(frozen=True)
 class Item:
+    """One source named on the command line, and what kind it is."""
+
     spec: str
     kind: str
     """image | image_url | video | stream (webcam or network stream: endless, no count)"""
 
     @property
     def name(self) -> str:
+        """The source's file name (a stream's last path part), for output names."""
         if self.kind == "stream":
             return self.spec.rstrip("/").rsplit("/", 1)[-1] or "stream"
         return Path(self.spec.split("?", 1)[0]).name
 
     @property
     def stem(self) -> str:
+        """``name`` without its suffix (a webcam index: ``webcam<N>``), for output names."""
         stem = Path(self.name).stem
         return ("webcam" + stem) if self.spec.isdigit() else stem
 
 
 def is_recording(spec: str) -> bool:
+    """Whether ``spec`` names a recording (MCAP) that the camera's recording source reads."""
     from services.camera.mcap_source import claims
 
     return claims(spec)
 
 
 def image_count(path: Path) -> int:
+    """Images in the file (a multi-page TIFF has several); 1 where OpenCV cannot count them."""
     try:
         return cv2.imcount(str(path))
     except cv2.error:  # not an image OpenCV can read: read_image reports it
@@ -88,6 +94,7 @@ def expand(sources: list[str]) -> list[Item]:
 
 
 def read_image(item: Item) -> np.ndarray:
+    """The image as BGR (downloaded for an ``image_url``); DetectError where it cannot be read."""
     if item.kind == "image_url":
         try:
             with urllib.request.urlopen(item.spec, timeout=30) as response:
@@ -167,6 +174,8 @@ def frame_count(item: Item) -> int:
 
 
 def source_fps(item: Item) -> float:
+    """The frame rate to write an annotated video at: a video's own (30 where it has none
+    that is sensible), 10 for a recording, 30 for a stream."""
     if item.kind != "video" or is_recording(item.spec):
         return 30.0 if item.kind != "video" else 10.0
     cap = cv2.VideoCapture(item.spec)

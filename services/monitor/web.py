@@ -40,6 +40,8 @@ def host_name(header: str) -> str:
 
 
 def host_allowed(header: str | None, allowed: frozenset[str]) -> bool:
+    """Whether a request with this Host header may be answered (the DNS-rebinding guard):
+    any with ``*``, an IP address, a loopback name, or a name in ``allowed``."""
     if "*" in allowed:
         return True
     if not header:

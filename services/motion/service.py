@@ -50,6 +50,7 @@ class MotionSettings(CommonSettings, kw_only=True, forbid_unknown_fields=True):
 
 
 def motion_config(s: MotionSettings) -> MotionConfig:
+    """The motion core's MotionConfig from the settings; UsageError for a bad value or mask."""
     try:
         masks = tuple(parse_polygon(text) for text in s.mask)
         return MotionConfig(
@@ -70,6 +71,7 @@ def motion_config(s: MotionSettings) -> MotionConfig:
 
 
 def filter_chain(s: MotionSettings) -> FilterChain | None:
+    """The ``--filters`` chain, or None for none; UsageError where it does not parse."""
     if not s.filters:
         return None
     try:
