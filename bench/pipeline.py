@@ -41,6 +41,7 @@ from bench.common import (
 from bench.monolith import SKIP
 from shared import messages as m
 from shared.procs import ManagedProcess, free_port, retry_port_clash, visionmesh, wait_for
+from shared.zsession import closed_config
 
 BENCH = "pipeline"
 POLL_S = 0.2
@@ -129,10 +130,7 @@ class Breakdown:
         for proc in watch.procs.values():
             argv = proc.cmdline()
             endpoints += [argv[i + 1] for i, a in enumerate(argv[:-1]) if a == "-l"]
-        conf = zenoh.Config()
-        conf.insert_json5("connect/endpoints", json.dumps(endpoints))
-        conf.insert_json5("scouting/multicast/enabled", "false")
-        self.session = zenoh.open(conf)
+        self.session = zenoh.open(closed_config(connect=endpoints))
         self.det: list[tuple] = []  # (frame read -> detections, less the work; pre + post; stamp - read) ms
         self.trk: list[tuple] = []  # (detections -> tracks published; tracks delivery; frame read -> here) ms
         self.on = False

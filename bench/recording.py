@@ -35,16 +35,15 @@ import zenoh
 from bench.common import Row, assets_dir
 from shared import messages as m
 from shared.procs import ManagedProcess, free_port, visionmesh, wait_for
+from shared.zsession import closed_config
 
 VIDEO = "videos/one-by-one-person-detection.mp4"
 COUNTER = """
 import json, sys, time, zenoh
 import msgspec
-conf = zenoh.Config()
-conf.insert_json5("connect/endpoints", '["%s"]')
-conf.insert_json5("scouting/multicast/enabled", "false")
+from shared.zsession import closed_config
 seqs = set()
-with zenoh.open(conf) as session:
+with zenoh.open(closed_config(connect=["%s"])) as session:
     sub = session.declare_subscriber(
         "vm/cam0/frame", lambda s: seqs.add(msgspec.msgpack.decode(s.attachment.to_bytes())[0]))
     while True:
@@ -86,9 +85,7 @@ def run(quick: bool = False) -> list[Row]:
     common = ("--no-multicast-scouting", "--log-level", "warning")
     out = tmp / "bench.mcap"
     procs: list[ManagedProcess] = []
-    conf = zenoh.Config()
-    conf.insert_json5("connect/endpoints", f'["{door}"]')
-    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf = closed_config(connect=[door])
     try:
         recorder = ManagedProcess(
             "record",

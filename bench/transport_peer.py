@@ -23,18 +23,16 @@ import zenoh
 from shared import messages as m
 from shared.frames import frame_image
 from shared.service import declare_publisher
+from shared.zsession import closed_config
 from tests.samples import bgr_frame
 
 W, H = 640, 480
 
 
 def config(args) -> zenoh.Config:
-    conf = zenoh.Config()
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("transport/shared_memory/enabled", "true" if args.shm else "false")
-    key = "listen/endpoints" if args.role == "sub" else "connect/endpoints"
-    conf.insert_json5(key, json.dumps([args.endpoint]))
-    return conf
+    if args.role == "sub":
+        return closed_config(listen=[args.endpoint], shm=args.shm)
+    return closed_config(connect=[args.endpoint], shm=args.shm)
 
 
 def subscribe(args) -> None:

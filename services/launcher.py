@@ -40,6 +40,7 @@ from shared.settings import (
     doc,
     load,
 )
+from shared.zsession import closed_config
 
 
 class UpSettings(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
@@ -329,14 +330,10 @@ def _run(s: UpSettings, keys: Keys, state_dir: str, settings_file: str) -> int:
     sup = Supervisor(children, stuck_after_s=s.watchdog_s, startup_grace_s=s.startup_grace_s)
     stop = StopFlag()
     waiting: dict[str, str] = {}
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
     # The launcher's own session is the door for outside tools: a peer that connects to it
     # learns the children's loopback endpoints by gossip and talks to them directly.
     listen = [f"tcp/127.0.0.1:{up_port}"] + ([s.listen] if s.listen and endpoint_is_free(s.listen) else [])
-    conf.insert_json5("listen/endpoints", json.dumps(listen))
-    conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{p}" for n, p in ports.items() if n != "up"]))
-    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf = closed_config(listen=listen, connect=[f"tcp/127.0.0.1:{p}" for n, p in ports.items() if n != "up"])
     code = 0
     print(f"visionmesh up: connect your tools with -e {listen[-1]}", flush=True)
     with zenoh.open(conf) as session:

@@ -8,15 +8,14 @@ import zenoh
 
 from shared import messages as m
 from shared.procs import ManagedProcess, free_port, stop_all, visionmesh, wait_for  # noqa: F401  (the tests' toolkit)
-from shared.settings import CommonSettings
-from shared.zsession import build_config
+from shared.zsession import closed_config
 
 REPO = Path(__file__).resolve().parents[1]
 
 
 def client_config(endpoint: str, mode: str = "peer") -> zenoh.Config:
     """The config a service would build from ``-m MODE -e ENDPOINT`` (shared/zsession.py)."""
-    return build_config(CommonSettings(zenoh_mode=mode, connect=[endpoint], multicast_scouting=False))
+    return closed_config(connect=[endpoint], mode=mode)
 
 
 Proc = ManagedProcess

@@ -4,7 +4,6 @@ detections without 3D, counted by its reason."""
 
 from __future__ import annotations
 
-import json
 import time
 
 import numpy as np
@@ -16,6 +15,7 @@ from shared import messages as m
 from shared.procs import free_port
 from shared.service import Service
 from shared.settings import CommonSettings, UsageError
+from shared.zsession import closed_config
 from tests.depth.scene import CAMERA_INFO, camera_pose, extrinsics_text, scene
 from tests.samples import detections, person
 
@@ -25,10 +25,7 @@ PERIOD = 100_000_000
 
 @pytest.fixture
 def bus():
-    conf = zenoh.Config()
-    conf.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{free_port()}"]))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    session = zenoh.open(conf)
+    session = zenoh.open(closed_config(listen=[f"tcp/127.0.0.1:{free_port()}"]))
     svc = Service(session, "detector", CommonSettings(instance="test-localize"))
     try:
         yield session, svc

@@ -19,6 +19,7 @@ import zenoh
 
 from shared import messages as m
 from shared.procs import wait_for
+from shared.zsession import closed_config
 from tests.harness import Proc, free_port, visionmesh
 
 VIDEO = "videos/one-by-one-person-detection.mp4"
@@ -116,10 +117,7 @@ def lossless_run(
     """Run the demo lossless; kill -9 ``instance`` once ``n`` distinct seqs are tracked, for
     each ``(instance, n)`` in turn (waiting for its replacement in between)."""
     port = free_port()
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
-    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf = closed_config(listen=[f"tcp/127.0.0.1:{port}"])
     recorder = Recorder()
     summary_path = tmp_path / "summary.json"
     done_kills = []

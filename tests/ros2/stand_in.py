@@ -5,7 +5,6 @@ rosbags-encoded Images with 33-byte attachments, and a subscriber that decodes w
 
 from __future__ import annotations
 
-import json
 import struct
 import threading
 import time
@@ -17,7 +16,7 @@ import xxhash
 import zenoh
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-from tests.harness import client_config
+from shared.zsession import closed_config
 
 TS = get_typestore(Stores.ROS2_JAZZY)
 IMAGE_HASH = "RIHS01_d31d41a9a4c4bc8eae9be757b0beed306564f7526c88ea6a4588fb9582527d47"
@@ -59,22 +58,16 @@ def register_vision_msgs():
 
 def router_config(endpoint: str) -> zenoh.Config:
     """As rmw_zenohd ships it: a router, multicast scouting off, gossip on, no brokering between peers."""
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"router"')
-    conf.insert_json5("listen/endpoints", json.dumps([endpoint]))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("scouting/gossip/enabled", "true")
-    conf.insert_json5("routing/router/peers_failover_brokering", "false")
-    return conf
+    gossip_no_brokering = ["scouting/gossip/enabled:true", "routing/router/peers_failover_brokering:false"]
+    return closed_config(listen=[endpoint], mode="router", cfg=gossip_no_brokering)
 
 
 class FakeNode:
     """A ROS 2 node as rmw_zenoh makes one: a peer session, a node token, endpoint tokens."""
 
     def __init__(self, endpoint: str, name: str):
-        conf = client_config(endpoint, "peer")
-        conf.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')  # rmw_zenoh's nodes: localhost only
-        self.session = zenoh.open(conf)
+        # rmw_zenoh's nodes listen on localhost only
+        self.session = zenoh.open(closed_config(connect=[endpoint], listen=["tcp/127.0.0.1:0"]))
         self.zid = str(self.session.zid())
         self.name = name
         self.tokens = [self._token(f"@ros2_lv/0/{self.zid}/0/0/NN/%/%/{name}")]

@@ -12,16 +12,14 @@ import zenoh
 
 from shared.service import EXIT_WORKER_DIED, Service
 from shared.settings import CommonSettings, UsageError
+from shared.zsession import closed_config
 from tests.harness import REPO
 
 CLOSED = CommonSettings(multicast_scouting=False, instance="guard-test")
 
 
 def _session() -> zenoh.Session:
-    conf = zenoh.Config()
-    conf.insert_json5("listen/endpoints", "[]")
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    return zenoh.open(conf)
+    return zenoh.open(closed_config(cfg=["listen/endpoints:[]"]))  # listens nowhere
 
 
 class PanicException(BaseException):
@@ -62,10 +60,8 @@ def test_a_worker_that_cannot_carry_on_exits_the_process():
         import threading, zenoh
         from shared.service import Service
         from shared.settings import CommonSettings
-        conf = zenoh.Config()
-        conf.insert_json5("listen/endpoints", "[]")
-        conf.insert_json5("scouting/multicast/enabled", "false")
-        session = zenoh.open(conf)
+        from shared.zsession import closed_config
+        session = zenoh.open(closed_config(cfg=["listen/endpoints:[]"]))
         svc = Service(session, "tool", CommonSettings(instance="dies"))
         def step():
             raise RuntimeError("always")
