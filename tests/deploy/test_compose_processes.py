@@ -17,6 +17,7 @@ import time
 import urllib.request
 from pathlib import Path
 
+from shared.procs import wait_for
 from tests.deploy import REPO, environment, image_env, load_compose, mounts, services
 from tests.harness import Mesh, Proc, free_port, visionmesh
 
@@ -88,15 +89,18 @@ def test_compose_services_run_as_processes(mesh: Mesh, shared_data: Path, tmp_pa
             mesh.wait_ready(name, "*", timeout=60, proc=proc)
 
     stats_url = f"http://127.0.0.1:{local.published[8080]}/api/stats"
-    cam, deadline = {}, time.monotonic() + 45
-    while time.monotonic() < deadline:
+
+    def camera_stats() -> dict:
         try:
-            cam = _get_json(stats_url).get("cameras", {}).get("cam0", {})
+            return _get_json(stats_url).get("cameras", {}).get("cam0", {})
         except OSError:
-            cam = {}
-        if cam.get("stages", {}).get("tracks", {}).get("frames", 0) >= 20:
-            break
-        time.sleep(0.5)
+            return {}
+
+    def tracked_camera() -> dict | None:
+        cam = camera_stats()
+        return cam if cam.get("stages", {}).get("tracks", {}).get("frames", 0) >= 20 else None
+
+    cam = wait_for(tracked_camera, 45, step=0.5) or camera_stats()
     logs = "\n".join(f"--- {p.name}\n{p.log()[-1500:]}" for p in mesh.procs)
     stages = cam.get("stages", {})
     print("monitor /api/stats cam0:", json.dumps({k: cam.get(k) for k in ("stages", "latency_ms", "inference_ms")}))

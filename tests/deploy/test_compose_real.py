@@ -25,6 +25,7 @@ import pytest
 import zenoh
 
 from shared import messages as m
+from shared.procs import wait_for
 from tests.deploy import docker_base
 from tests.deploy.compose_project import (
     ComposeProject,
@@ -110,13 +111,12 @@ class Watch:
             self.tracks.append(time.monotonic())
 
     def wait(self, condition, timeout: float, what: str) -> None:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
+        def holds() -> bool:
             with self.lock:
-                if condition(self):
-                    return
-            time.sleep(0.2)
-        raise AssertionError(f"{what} within {timeout} s")
+                return condition(self)
+
+        if not wait_for(holds, timeout, step=0.2):
+            raise AssertionError(f"{what} within {timeout} s")
 
     def close(self) -> None:
         for sub in self.subs:
@@ -182,10 +182,11 @@ def test_frames_cross_containers_through_zenoh_shared_memory(live, shared_data):
     try:
         watch.wait(lambda w: len(w.detections) >= 5, 30, "no detections")
         sent_before = tx_bytes(camera_pid)
-        published_before = _frames_published(watch)
-        time.sleep(5)
+        published_before, since = _frames_published(watch), time.monotonic()
+        enough = wait_for(lambda: _frames_published(watch) - published_before >= 30, 30, step=0.2)
+        assert enough, "the camera published fewer than 30 frames in 30 s"
         sent = tx_bytes(camera_pid) - sent_before
-        frames = _frames_published(watch) - published_before
+        frames, took = _frames_published(watch) - published_before, time.monotonic() - since
     finally:
         watch.close()
     pools = {seg: size for seg, size in zenoh_segments(camera_pid).items() if size == pool_bytes}
@@ -202,7 +203,7 @@ def test_frames_cross_containers_through_zenoh_shared_memory(live, shared_data):
     frame_bytes = int(video.get(cv2.CAP_PROP_FRAME_WIDTH)) * int(video.get(cv2.CAP_PROP_FRAME_HEIGHT)) * 3
     video.release()
     print(
-        f"camera: {frames} frames published in 5 s, {sent} bytes sent on the network"
+        f"camera: {frames} frames published in {took:.1f} s, {sent} bytes sent on the network"
         f" ({frames * frame_bytes} bytes of pixels); pool {sorted(pools)} mapped by {mapped_by}"
     )
     assert frames >= 20
@@ -303,15 +304,20 @@ def test_lossless_demo_video_every_frame_and_six_people(offline_images, shared_d
         project.wait_healthy(["zenoh", "detector", "tracker", "monitor"], HEALTHY_WITHIN_S)
         started = time.monotonic()
         project.run("up", "-d", "--no-build", "camera", timeout=120)
-        deadline = started + 420
         camera = project.containers("camera")[0]
-        while "summary cam0:" not in (log := project.logs("monitor", tail=20)):
+
+        def summary() -> str | None:
+            log = project.logs("monitor", tail=20)
+            if "summary cam0:" in log:
+                return log
             state = project.inspect(camera)["State"]
-            gave_up = state["Status"] == "exited" and state["ExitCode"] != 0
-            assert not gave_up and time.monotonic() < deadline, (
-                f"no summary (camera {state['Status']}, exit {state['ExitCode']})\n{project.logs()}"
+            assert not (state["Status"] == "exited" and state["ExitCode"] != 0), (
+                f"the camera gave up (exit {state['ExitCode']})\n{project.logs()}"
             )
-            time.sleep(2)
+            return None
+
+        log = wait_for(summary, 420, step=0.5)
+        assert log, f"no summary in 420 s\n{project.logs()}"
         cam = json.loads(http_get(project, "/api/stats"))["cameras"]["cam0"]
         print(
             f"lossless run in {time.monotonic() - started:.0f} s:",
