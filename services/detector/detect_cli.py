@@ -25,6 +25,8 @@ import cv2
 import msgspec
 import numpy as np
 
+from shared.settings import UsageError
+
 from .detect_output import (
     VideoSink,
     next_run_dir,
@@ -42,13 +44,6 @@ from .detect_sources import (
     source_fps,
 )
 from .letterbox import as_bgr
-
-PROG = "visionmesh detect"
-
-
-def _fail(problem: str) -> SystemExit:
-    print(f"{PROG}: error: {problem}", file=sys.stderr, flush=True)
-    return SystemExit(2)
 
 
 def _positive_int(text: str) -> int:
@@ -188,25 +183,21 @@ def draw(image: np.ndarray, dets: list[dict]) -> np.ndarray:
 def _write_image(path: Path, image: np.ndarray) -> None:
     ok, buf = cv2.imencode(path.suffix or ".jpg", image)
     if not ok:
-        raise _fail(f"cannot encode annotated image: {path}")
+        raise UsageError(f"cannot encode annotated image: {path}")
     try:
         buf.tofile(path)
     except OSError as e:
-        raise _fail(f"cannot write annotated image: {path} ({e.strerror or e})") from None
+        raise UsageError(f"cannot write annotated image: {path} ({e.strerror or e})") from None
 
 
 def _load(args: argparse.Namespace):
     """(detector, postprocess options): the model given or the default one, and the family's
     own thresholds unless flags say otherwise."""
     from shared import assets
-    from shared.settings import UsageError
 
     from .model import ModelError, load_model
 
-    try:
-        path = args.model or assets.resolve("yolox_nano", args.assets)
-    except UsageError as e:
-        raise _fail(str(e)) from None
+    path = args.model or assets.resolve("yolox_nano", args.assets)
     providers = [p for p in (args.providers or "").split(",") if p.strip()] or None
     try:
         det = load_model(path, threads=args.threads, providers=providers, labels=args.labels)
@@ -214,7 +205,7 @@ def _load(args: argparse.Namespace):
             det.set_input_size(args.imgsz)
         classes = det.class_ids_for(args.classes) if args.classes is not None else None
     except (ModelError, ValueError) as e:
-        raise _fail(str(e).strip("'\"")) from None
+        raise UsageError(str(e).strip("'\"")) from None
     family = det.defaults
     agnostic = True if args.agnostic_nms else False if args.per_class_nms else family["agnostic"]
     return det, {
@@ -243,13 +234,13 @@ class _Outputs:
                 try:
                     folder.mkdir(parents=True, exist_ok=True)
                 except OSError as e:
-                    raise _fail(f"cannot create {folder} ({e.strerror or e})") from None
+                    raise UsageError(f"cannot create {folder} ({e.strerror or e})") from None
         try:
             # Closed in close(): it outlives this method.
             out = sys.stdout.buffer if args.json_out is None else open(args.json_out, "wb")  # noqa: SIM115
             self.out = out
         except OSError as e:
-            raise _fail(f"cannot write {args.json_out} ({e.strerror or e})") from None
+            raise UsageError(f"cannot write {args.json_out} ({e.strerror or e})") from None
 
     def unique(self, name: str) -> str:
         stem, suffix, n = Path(name).stem, Path(name).suffix, 1
@@ -281,7 +272,7 @@ class _Outputs:
             try:
                 self.video.write(drawn)
             except OSError as e:
-                raise _fail(str(e)) from None
+                raise UsageError(str(e)) from None
 
     def end_source(self) -> None:
         self.out.flush()
@@ -301,9 +292,9 @@ def run(args: argparse.Namespace) -> int:
     try:
         items = expand(args.sources)
     except DetectError as e:
-        raise _fail(str(e)) from None
+        raise UsageError(str(e)) from None
     if not items:
-        raise _fail("no images or videos found in " + ", ".join(args.sources))
+        raise UsageError("no images or videos found in " + ", ".join(args.sources))
     det, post = _load(args)
     outputs = _Outputs(args)
 
@@ -340,7 +331,7 @@ def run(args: argparse.Namespace) -> int:
                     report("video", index, item, frame, result, i, total)
             outputs.end_source()
     except DetectError as e:
-        raise _fail(str(e)) from None
+        raise UsageError(str(e)) from None
     except BrokenPipeError:  # e.g. `| head`: the reader is gone, nothing left to report
         # Point stdout at /dev/null so the interpreter's final flush does not fail again.
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
@@ -355,12 +346,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _standalone(argv: list[str] | None = None) -> int:
-    # Not called ``main``: services/cli.py would take a module-level ``main`` for ``run``.
-    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
-    add_arguments(parser)
-    return run(parser.parse_args(argv))
+if __name__ == "__main__":  # python -m services.detector.detect_cli: the same as `visionmesh detect`
+    from services.cli import main
 
-
-if __name__ == "__main__":
-    sys.exit(_standalone())
+    sys.exit(main(["detect", *sys.argv[1:]]))

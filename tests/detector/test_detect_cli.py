@@ -1,4 +1,4 @@
-"""`visionmesh detect` through real subprocesses (add_arguments + run, and `python -m`)."""
+"""`visionmesh detect` through real subprocesses (the `visionmesh` command, and `python -m`)."""
 
 from __future__ import annotations
 
@@ -14,17 +14,13 @@ import pytest
 from services.detector.model import load_model
 
 REPO = Path(__file__).resolve().parents[2]
-VIA_RUN = (
-    "import argparse, sys\n"
-    "from services.detector.detect_cli import add_arguments, run\n"
-    "p = argparse.ArgumentParser(prog='visionmesh detect')\n"
-    "add_arguments(p)\n"
-    "sys.exit(run(p.parse_args(sys.argv[1:])))\n"
-)
-RUNNERS = {"run": [sys.executable, "-c", VIA_RUN], "module": [sys.executable, "-m", "services.detector.detect_cli"]}
+RUNNERS = {
+    "visionmesh": [sys.executable, "-m", "services", "detect"],
+    "module": [sys.executable, "-m", "services.detector.detect_cli"],
+}
 
 
-def detect(*args, runner: str = "run") -> subprocess.CompletedProcess:
+def detect(*args, runner: str = "visionmesh") -> subprocess.CompletedProcess:
     return subprocess.run([*RUNNERS[runner], *map(str, args)], cwd=REPO, capture_output=True, text=True, timeout=300)
 
 
