@@ -18,6 +18,7 @@ import psutil
 import zenoh
 
 from shared import messages as m
+from shared.procs import wait_for
 from tests.reliability.fuzz import Case, Fuzzer
 
 N = 10_000
@@ -41,13 +42,7 @@ def counters(mesh, service: str, instance: str) -> dict[str, int]:
 
 
 def wait_until(check, timeout: float = 30.0, what: str = "condition"):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = check()
-        if value:
-            return value
-        time.sleep(0.05)
-    raise AssertionError(f"timed out waiting for {what}")
+    return wait_for(check, timeout, what=what)
 
 
 class Flood:
@@ -319,7 +314,7 @@ def test_tracker(mesh):
     # Frames only feed thumbnails of cameras it tracks; none yet, so they are never opened.
     flood.send("vm/cam0/frame", fuzz.cases(m.Frame, N, oversize=6, headers="mixed"), counted=lambda c: False)
     flood.check_memory()
-    time.sleep(0.5)
+    wait_until(lambda: flood.decode_errors() >= 2 * N, 10, f"the tracker to count {2 * N} decode errors")
     assert flood.decode_errors() == 2 * N
 
     tracks = subscribe(mesh, "vm/cam0/tracks")
@@ -354,7 +349,7 @@ def test_tracker(mesh):
                 )
             ),
         )
-    time.sleep(0.5)
+    # Same session, same priority: the tracker's one inbox has the statuses before this detection.
     flood.publish("vm/cam0/detections", msg_case(detections(1012, 124, stamp + 12 * 10**8)))
     got = receive(tracks, m.Tracks, lambda t: t.seq == 1012)
     assert trk.alive(), trk.log()[-3000:]
