@@ -22,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+from shared.settings import UsageError
+
 from .byte_tracker import ByteTracker, TrackerConfig
 from .mot_eval import (
     DISTRACTORS,
@@ -77,7 +79,6 @@ MOT15_FPS = {
     "ADL-Rundle-8": 30.0,
     "Venice-2": 30.0,
 }
-PROG = "visionmesh track-mot"
 
 
 @dataclass(frozen=True)
@@ -312,20 +313,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--output-box", choices=("filtered", "detection"), default=defaults.output_box)
 
 
-def _fail(msg: str) -> int:
-    print(f"{PROG}: error: {msg}", file=sys.stderr)
-    raise SystemExit(2)
-
-
 def run(args: argparse.Namespace) -> int:
-    """``visionmesh mot``: its exit status; a MotError or OSError ends it with a one-line error
-    (exit 2)."""
+    """``visionmesh track-mot``: its exit status; a MotError or OSError is a UsageError (one line,
+    exit 2)."""
     try:
         return _run(args)
     except MotError as e:
-        return _fail(str(e))
+        raise UsageError(str(e)) from None
     except OSError as e:  # e.g. --out in a read-only place
-        return _fail(f"{e.filename or ''}: {e.strerror or e}")
+        raise UsageError(f"{e.filename or ''}: {e.strerror or e}") from None
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -391,18 +387,11 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str):  # one line, exit 2, like the rest of the CLI
-        _fail(message)
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m services.tracker.mot``: the ``visionmesh track-mot`` command itself."""
+    from services.cli import main as visionmesh
 
-
-def main(argv: Sequence[str] | argparse.Namespace | None = None) -> int:
-    """``python -m services.tracker.mot``; also accepts parsed args (services.cli calls main)."""
-    if isinstance(argv, argparse.Namespace):
-        return run(argv)
-    parser = _Parser(prog=PROG, description="Track MOTChallenge detections and score them.")
-    add_arguments(parser)
-    return run(parser.parse_args(argv))
+    return visionmesh(["track-mot", *(sys.argv[1:] if argv is None else argv)])
 
 
 if __name__ == "__main__":

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from services.tracker import mot
+from shared.settings import new_parser
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -249,7 +250,7 @@ def test_real_sequences_meet_floors(shared_data, tmp_path, capsys, seq, half, fl
     pytest.importorskip("trackeval")
     det = shared_data / "mot" / seq / "det.txt"
     args = [str(det), "--score", "--out", str(tmp_path)] + (["--half-val"] if half else [])
-    parser = mot._Parser(prog=mot.PROG)
+    parser = new_parser("visionmesh track-mot", "")
     mot.add_arguments(parser)
     assert mot.run(parser.parse_args(args)) == 0
     printed = capsys.readouterr().out
