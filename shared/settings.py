@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import sys
 import tomllib
 import typing
 from pathlib import Path
@@ -290,8 +289,3 @@ def reference(cls) -> list[tuple[str, str, str, str]]:
         )
         rows.append((_flag(field.name), ENV_PREFIX + field.name.upper(), repr(default), desc))
     return rows
-
-
-def fail(prog: str, message: str) -> typing.NoReturn:
-    print(f"{prog}: error: {message}", file=sys.stderr)
-    raise SystemExit(2)
