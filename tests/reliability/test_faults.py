@@ -147,6 +147,17 @@ def test_kill_each_service_in_turn(shared_data, tmp_path):
     print(f"events log: {len(events)} events over {len(by_run)} tracker runs, no gap, no repeat")
 
 
+def links_to(port: int, procs) -> list:
+    """The established TCP connections of the living ``procs`` to ``port`` on this host."""
+    return [
+        c
+        for p in procs
+        if p.alive()
+        for c in psutil.Process(p.pid).net_connections(kind="tcp")
+        if c.raddr and c.raddr.port == port and c.status == psutil.CONN_ESTABLISHED
+    ]
+
+
 def test_router_restart_clients_reconnect(tmp_path, shared_data):
     from tests.harness import Mesh
 
@@ -169,7 +180,8 @@ def test_router_restart_clients_reconnect(tmp_path, shared_data):
         assert wait_for(lambda: tracked() > 0, 30, step=0.2)
         before = tracked()
         mesh.router.kill9()
-        time.sleep(1.0)
+        # The outage reaches the clients: none of them holds an open link to the router's port.
+        assert wait_for(lambda: not links_to(mesh.port, mesh.procs), 10), links_to(mesh.port, mesh.procs)
         mesh.router = mesh.start("router2", "router", "-l", mesh.endpoint, connect=False)
         t0 = time.monotonic()
         resumed = wait_for(lambda: tracked() > before + 10, 30, step=0.3)
@@ -209,8 +221,9 @@ def test_network_stream_drop_reconnects_with_backoff(mesh):
         mesh.wait_ready("camera", "cam0", proc=cam)
         assert wait_for(lambda: mesh.stats("camera", "cam0").counters.get("frames_published", 0) > 10, 20)
         server.stop()
-        time.sleep(2.0)  # the stream is gone: the camera retries with backoff meanwhile
-        down = mesh.stats("camera", "cam0").counters
+        # The stream is gone: the camera has seen it fail, and fail again after a backoff.
+        down = wait_for(lambda: (c := mesh.stats("camera", "cam0").counters).get("source_errors", 0) >= 2 and c, 20)
+        assert down, (mesh.stats("camera", "cam0").counters, cam.log_tail())
         server.start()
         before = down.get("frames_published", 0)
         back = wait_for(
@@ -223,7 +236,7 @@ def test_network_stream_drop_reconnects_with_backoff(mesh):
             step=0.3,
         )
         print(
-            f"stream dropped for 2 s: source errors {down.get('source_errors', 0)}, then "
+            f"stream dropped: source errors {down.get('source_errors', 0)}, then "
             f"reconnects {back and back.get('reconnects')}, frames {before} -> {back and back.get('frames_published')}"
         )
         assert back, cam.log()[-2000:]
