@@ -7,13 +7,15 @@ import signal
 import subprocess
 import time
 
+from shared.procs import wait_for
 from tests.harness import REPO, visionmesh
 
 
-def read_for(fd: int, seconds: float) -> bytes:
+def read_until(fd: int, done, seconds: float) -> bytes:
+    """What ``fd`` gives until ``done(what came)`` holds, or ``seconds`` pass."""
     out = b""
     deadline = time.monotonic() + seconds
-    while time.monotonic() < deadline:
+    while time.monotonic() < deadline and not done(out):
         ready, _, _ = select.select([fd], [], [], 0.2)
         if ready:
             try:
@@ -42,7 +44,7 @@ def test_dashboard_on_a_tty_and_lines_otherwise(mesh):
     proc = subprocess.Popen(argv, stdin=follower, stdout=follower, stderr=follower, cwd=REPO, start_new_session=True)
     os.close(follower)
     try:
-        screen = read_for(leader, 5.0)
+        screen = read_until(leader, lambda out: out.count(b"\x1b[H\x1b[2J") >= 2 and b"camera cam0" in out, 15.0)
     finally:
         proc.send_signal(signal.SIGTERM)
         proc.wait(10)
@@ -51,6 +53,7 @@ def test_dashboard_on_a_tty_and_lines_otherwise(mesh):
     assert b"camera cam0" in screen and b"frame" in screen
     piped = mesh.start("piped-monitor", "monitor", "--http", "", "--instance", "log-monitor")
     mesh.wait_ready("monitor", "log-monitor", proc=piped)
-    time.sleep(6)
+    # Once its first stats block is out, a clear-screen would have been in it.
+    wait_for(lambda: "stats\ncamera cam0" in piped.log(), 15, what="the piped monitor's stats lines", procs=[piped])
     log = piped.log()
     assert "\x1b[2J" not in log and "stats\ncamera cam0" in log
