@@ -10,6 +10,7 @@ import time
 import traceback
 
 from bench.common import REPO, Row, assets_dir, machine
+from shared.settings import UsageError
 
 BENCHES = ["transport", "detector", "gpu", "pipeline", "tracker", "scale", "motion", "ros2", "depth", "recording"]
 
@@ -40,8 +41,7 @@ def main(args) -> int:
     names = [n for n in (args.only.split(",") if args.only else BENCHES) if n]
     unknown = set(names) - set(BENCHES)
     if unknown:
-        print(f"visionmesh bench: error: unknown benchmark {sorted(unknown)[0]!r}", file=sys.stderr)
-        return 2
+        raise UsageError(f"unknown benchmark {sorted(unknown)[0]!r}")
     assets_dir()  # no assets: one line now, not a traceback after the first benches ran
     rows: list[Row] = []
     failures = []
@@ -70,7 +70,7 @@ def main(args) -> int:
     return 1 if failures else 0
 
 
-if __name__ == "__main__":
-    p = argparse.ArgumentParser(prog="python -m bench", description=__doc__)
-    add_arguments(p)
-    sys.exit(main(p.parse_args()))
+if __name__ == "__main__":  # python -m bench: the same as `visionmesh bench`
+    from services.cli import main as visionmesh
+
+    sys.exit(visionmesh(["bench", *sys.argv[1:]]))

@@ -22,6 +22,7 @@ from pathlib import Path
 import psutil
 
 from shared.assets import override_dir
+from shared.settings import UsageError
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -122,10 +123,7 @@ def assets_dir() -> Path:
     """The test material: $VISIONMESH_ASSETS or ../shared/data beside the checkout."""
     path = override_dir(beside_checkout=True)
     if not (path / "models").is_dir():  # one line, not a traceback per bench
-        raise SystemExit(
-            f"python -m bench: no assets folder at {path} (expected models/ and videos/"
-            " there); set VISIONMESH_ASSETS=DIR"
-        )
+        raise UsageError(f"no assets folder at {path} (expected models/, videos/): set VISIONMESH_ASSETS=DIR")
     return path
 
 
