@@ -135,7 +135,12 @@ def closed_config(
     for the sessions that the launcher, bench and tests open themselves, so that they are built
     as a service builds its own. A peer given no ``listen`` listens on loopback (closed_listen)."""
     settings = CommonSettings(
-        zenoh_mode=mode, listen=list(listen), connect=list(connect), multicast_scouting=False, shm=shm, cfg=list(cfg)
+        zenoh_mode=mode,
+        listen=list(listen),
+        connect=list(connect),
+        multicast_scouting=False,
+        shm=shm,
+        cfg=list(cfg),
     )
     return build_config(settings)
 
@@ -210,7 +215,7 @@ def zenoh_error_text(exc: BaseException) -> str:
     inner = re.search(r'msg: "((?:[^"\\]|\\.)*)"', line) or re.fullmatch(r'Str\("(.*)"\)', line)
     if inner:
         line = inner.group(1).replace('\\"', '"')
-    if "\\n" in line:  # a JSON5 parse error drawn over lines: " --> 1:9\n  |\n1 | {lease: }\n ... = expected ..."
+    if "\\n" in line:  # a JSON5 parse error drawn over lines: " --> 1:9\n  |\n1 | {lease: }\n ... = expected"
         where = re.match(r"\s*--> (\d+:\d+)", line)
         notes = [part.strip()[2:] for part in line.split("\\n") if part.strip().startswith("= ")]
         line = "not JSON5" + (f" at {where.group(1)}" if where else "") + (f": {notes[0]}" if notes else "")

@@ -11,6 +11,8 @@ import pytest
 from shared.settings import CommonSettings, UsageError
 from shared.zsession import build_config, closed_config
 
+CA = "transport/link/tls/root_ca_certificate"
+
 
 def _cfg(*entries: str):
     return build_config(CommonSettings(multicast_scouting=False, cfg=list(entries)))
@@ -19,14 +21,16 @@ def _cfg(*entries: str):
 @pytest.mark.parametrize(
     "entry, key, expected",
     [
-        ("transport/link/tx:{lease: 5000}", "transport/link/tx/lease", 5000),  # unquoted key: JSON5
-        ("transport/link/tx:{lease: 5000, keep_alive: 2,}", "transport/link/tx/keep_alive", 2),  # trailing comma
-        ("connect/endpoints:['tcp/127.0.0.1:7447']", "connect/endpoints", ["tcp/127.0.0.1:7447"]),  # single quotes
+        # JSON5: an unquoted key, a trailing comma, single quotes
+        ("transport/link/tx:{lease: 5000}", "transport/link/tx/lease", 5000),
+        ("transport/link/tx:{lease: 5000, keep_alive: 2,}", "transport/link/tx/keep_alive", 2),
+        ("connect/endpoints:['tcp/127.0.0.1:7447']", "connect/endpoints", ["tcp/127.0.0.1:7447"]),
         ('mode:"client"', "mode", "client"),
-        ("mode:client", "mode", "client"),  # a bare word is a string
-        ("transport/link/tls/root_ca_certificate:/etc/ca.pem", "transport/link/tls/root_ca_certificate", "/etc/ca.pem"),
         ("scouting/multicast/enabled:true", "scouting/multicast/enabled", True),
         ("transport/link/tx/lease:7000", "transport/link/tx/lease", 7000),
+        # a bare word is a string
+        ("mode:client", "mode", "client"),
+        (f"{CA}:/etc/ca.pem", CA, "/etc/ca.pem"),
     ],
 )
 def test_a_json5_value_reaches_the_config(entry, key, expected):
@@ -41,20 +45,24 @@ def test_cfg_comes_after_the_flags():
 @pytest.mark.parametrize(
     "entry, message",
     [
-        ("transport/link/tx:{lease: }", "bad Zenoh config transport/link/tx={lease: }: not JSON5 at 1:9: expected "),
-        ("connect/endpoints:tcp/127.0.0.1:7447", "bad Zenoh config connect/endpoints=tcp/127.0.0.1:7447: not JSON5"),
-        ("transport/link/tx/lease:soon", "bad Zenoh config transport/link/tx/lease=soon: error parsing number"),
-        ("mode:bogus", "bad Zenoh config mode=bogus: unknown variant `bogus`, expected one of"),
-        ("transport/foo:1", "bad Zenoh config transport/foo=1: unknown key"),
-        ("transport/link/tx", "bad --cfg 'transport/link/tx': expected KEY:VALUE"),
+        ("transport/link/tx:{lease: }", "transport/link/tx={lease: }: not JSON5 at 1:9: expected "),
+        ("connect/endpoints:tcp/127.0.0.1:7447", "connect/endpoints=tcp/127.0.0.1:7447: not JSON5 at 1:1"),
+        ("transport/link/tx/lease:soon", "transport/link/tx/lease=soon: error parsing number"),
+        ("mode:bogus", "mode=bogus: unknown variant `bogus`, expected one of"),
+        ("transport/foo:1", "transport/foo=1: unknown key"),
     ],
 )
 def test_a_value_zenoh_refuses_is_one_line_naming_the_key(entry, message):
     with pytest.raises(UsageError) as caught:
         _cfg(entry)
     text = str(caught.value)
-    assert text.startswith(message), text
+    assert text.startswith(f"bad Zenoh config {message}"), text
     assert "\n" not in text and "\\n" not in text and ".rs:" not in text, text
+
+
+def test_cfg_without_a_colon():
+    with pytest.raises(UsageError, match="^bad --cfg 'transport/link/tx': expected KEY:VALUE$"):
+        _cfg("transport/link/tx")
 
 
 def test_closed_config_is_the_config_of_its_flags():
