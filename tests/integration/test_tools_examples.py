@@ -9,7 +9,10 @@ import time
 import pytest
 import yaml
 
+from shared import messages as m
+from shared.procs import wait_for
 from tests.harness import REPO, visionmesh
+from tests.samples import detections, person
 
 VIDEO = "videos/one-by-one-person-detection.mp4"
 
@@ -27,11 +30,7 @@ def pipeline(tmp_path_factory, shared_data):
         mesh.start("monitor", "monitor", "--http", "")
         for service, instance in [("camera", "cam0"), ("detector", "detector-0"), ("tracker", "*"), ("monitor", "*")]:
             mesh.wait_ready(service, instance)
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
-            if mesh.stats("tracker", "*").counters.get("events_new", 0) >= 1:
-                break
-            time.sleep(0.5)
+        wait_for(lambda: mesh.stats("tracker", "*").counters.get("events_new", 0) >= 1, 60, step=0.5)
         yield mesh
     finally:
         mesh.close()
@@ -138,19 +137,33 @@ def test_events_carry_thumbnails_and_unique_counts_reset(pipeline):
     ]
     events = [msgspec.msgpack.decode(r.payload.to_bytes()) for r in replies]
     assert events and all(e["thumbnail_jpeg"][:2] == b"\xff\xd8" for e in events)
-    deadline = time.monotonic() + 5  # the counts are refreshed once a second
-    while (before := pipeline.stats("tracker", "*").counters).get("unique.cam0.person", 0) < 1:
-        assert time.monotonic() < deadline, before
-        time.sleep(0.2)
+    # A camera of the test's own: three people, far apart, for 8 frames; then, after the reset,
+    # only the first of them for 8 more. Counting starts again at the reset: only the people
+    # seen after it count, so 3 before and 1 after.
+    people = [person([40 + 220 * i, 60, 120 + 220 * i, 300], 0.9) for i in range(3)]
+    before = feed_unique(pipeline, "cam9", [people] * 8, first_seq=0)
     list(pipeline.session.get("vm/svc/tracker/*/stats?reset", timeout=3))
-    time.sleep(1.5)
-    after = pipeline.stats("tracker", "*")
-    # Counting starts again: only the people in view now count, as they are seen again.
-    assert after.counters.get("unique.cam0.person", 0) <= max(1, int(after.gauges["active_tracks"]))
-    print(
-        f"unique persons before reset {before.get('unique.cam0.person')}, after"
-        f" {after.counters.get('unique.cam0.person', 0)}; {len(events)} events with thumbnails"
+    after = feed_unique(pipeline, "cam9", [people[:1]] * 8, first_seq=8)
+    print(f"unique persons of 3 before the reset {before}, of 1 after it {after}; {len(events)} events")
+    assert (before, after) == (3, 1)
+
+
+def feed_unique(mesh, camera_id: str, frames: list, first_seq: int) -> int:
+    """The tracker's unique person count of ``camera_id`` once it has tracked ``frames`` (each a
+    list of Detection) sent as Detections from ``first_seq`` on, 15 frames a second apart. The
+    count is refreshed with ``tracked.<camera>``, so it is up to date then."""
+    start_ns = time.time_ns()
+    for i, objects in enumerate(frames):
+        seq = first_seq + i
+        msg = detections(objects, camera_id=camera_id, seq=seq, stamp_ns=start_ns + i * 66_666_667)
+        mesh.session.put(f"vm/{camera_id}/detections", m.encode(msg), encoding=m.Detections.wire_encoding())
+    tracked = first_seq + len(frames)
+    counters = wait_for(
+        lambda: (c := mesh.stats("tracker", "*").counters).get(f"tracked.{camera_id}", 0) >= tracked and c,
+        10,
+        what=f"the tracker to track {tracked} frames of {camera_id}",
     )
+    return counters.get(f"unique.{camera_id}.person", 0)
 
 
 def test_list_types_and_echo_waits_saying_so(pipeline):
