@@ -14,7 +14,6 @@ together.
 
 from __future__ import annotations
 
-import json
 import time
 
 import numpy as np
@@ -25,9 +24,10 @@ from services.detector.localize import DepthLocalizer
 from services.tracker.spatial import Spatial
 from shared import messages as m
 from shared.geometry import Intrinsics
-from shared.procs import free_port
+from shared.procs import free_port, wait_for
 from shared.service import Service
 from shared.settings import CommonSettings
+from shared.zsession import closed_config
 from tests.samples import detections, person
 
 BENCH = "depth"
@@ -48,10 +48,7 @@ def _detections(boxes: np.ndarray, stamp: int) -> m.Detections:
 
 
 def _session() -> zenoh.Session:
-    conf = zenoh.Config()
-    conf.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{free_port()}"]))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    return zenoh.open(conf)
+    return zenoh.open(closed_config(listen=[f"tcp/127.0.0.1:{free_port()}"]))
 
 
 def _send(session: zenoh.Session, depth: np.ndarray) -> None:
@@ -95,10 +92,7 @@ def run(quick: bool = False) -> list[Row]:
     loc = DepthLocalizer(session, svc, [f"cam0={EXTRINSICS}"])
     try:
         _send(session, depth)
-        deadline = time.monotonic() + 5
-        while "cam0" not in loc.infos or not len(loc.pairers.get("cam0", ())):
-            assert time.monotonic() < deadline, "depth did not arrive"
-            time.sleep(0.01)
+        wait_for(lambda: "cam0" in loc.infos and len(loc.pairers.get("cam0", ())), 5, 0.01, what="the depth")
         probe = _detections(boxes, STAMP)
         loc.fill(probe)
         assert all(d.position_m is not None for d in probe.detections), "3D hook did not run"

@@ -13,15 +13,16 @@ from __future__ import annotations
 
 import os
 import queue
-import signal
-import subprocess
+import tempfile
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 
-from bench.common import REPO, Row, assets_dir, interleaved, python, ratio_row
-from shared.procs import free_port
+from bench.common import Row, assets_dir, interleaved, ratio_row
+from shared.procs import ManagedProcess, free_port, stop_all, visionmesh, wait_for
+from shared.zsession import closed_config
 
 
 def _model_path() -> str:
@@ -88,49 +89,44 @@ def service_loop(frames: int, threads: int, workers: int, warmup: int = 20, extr
     det_port, cam_port = free_port(), free_port()
     prefix = f"bench{os.getpid()}"
     common = ["--prefix", prefix, "--no-multicast-scouting", "--log-level", "warning"]
-    det = subprocess.Popen(
-        [
-            python(),
-            "-m",
-            "services",
-            "detector",
-            "--flow",
-            "lossless",
-            "--threads",
-            str(threads),
-            "--workers",
-            str(workers),
-            "--model",
-            _model_path(),
-            "--instance",
-            "bench-det",
-            "-l",
-            f"tcp/127.0.0.1:{det_port}",
-            "-e",
-            f"tcp/127.0.0.1:{cam_port}",
-            *common,
-            *extra,
-        ],
-        cwd=REPO,
-        start_new_session=True,
-    )
-    cam = None
-    conf = zenoh.Config()
-    conf.insert_json5("connect/endpoints", f'["tcp/127.0.0.1:{det_port}"]')
-    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf = closed_config(connect=[f"tcp/127.0.0.1:{det_port}"])
     arrivals: queue.SimpleQueue = queue.SimpleQueue()
-    try:
-        with zenoh.open(conf) as session:
-            sub = session.declare_subscriber(f"{prefix}/*/detections", lambda s: arrivals.put(time.perf_counter()))
-            deadline = time.monotonic() + 60
-            while not any(r.ok for r in session.liveliness().get(f"{prefix}/svc/detector/*", timeout=0.5)):
-                if time.monotonic() > deadline or det.poll() is not None:
-                    raise RuntimeError("the detector did not become ready")
-            cam = subprocess.Popen(
-                [
-                    python(),
-                    "-m",
-                    "services",
+    procs: list[ManagedProcess] = []
+    with tempfile.TemporaryDirectory(prefix="bench-detector-") as logs:
+        try:
+            det = ManagedProcess(
+                "detector",
+                visionmesh(
+                    "detector",
+                    "--flow",
+                    "lossless",
+                    "--threads",
+                    str(threads),
+                    "--workers",
+                    str(workers),
+                    "--model",
+                    _model_path(),
+                    "--instance",
+                    "bench-det",
+                    "-l",
+                    f"tcp/127.0.0.1:{det_port}",
+                    "-e",
+                    f"tcp/127.0.0.1:{cam_port}",
+                    *common,
+                    *extra,
+                ),
+                Path(logs),
+            )
+            procs.append(det)
+            with zenoh.open(conf) as session:
+                sub = session.declare_subscriber(f"{prefix}/*/detections", lambda s: arrivals.put(time.perf_counter()))
+                wait_for(
+                    lambda: any(r.ok for r in session.liveliness().get(f"{prefix}/svc/detector/*", timeout=0.5)),
+                    60,
+                    procs=[det],
+                    what="the detector's liveliness token",
+                )
+                camera = visionmesh(
                     "camera",
                     "--source",
                     "synthetic",
@@ -144,23 +140,14 @@ def service_loop(frames: int, threads: int, workers: int, warmup: int = 20, extr
                     "-e",
                     f"tcp/127.0.0.1:{det_port}",
                     *common,
-                ],
-                cwd=REPO,
-                start_new_session=True,
-            )
-            stamps = [arrivals.get(timeout=60) for _ in range(frames + warmup)]
-            sub.undeclare()
-        timed = stamps[warmup:]
-        return (len(timed) - 1) / (timed[-1] - timed[0])
-    finally:
-        for proc in (cam, det):
-            if proc is not None and proc.poll() is None:
-                proc.send_signal(signal.SIGTERM)
-                try:
-                    proc.wait(5)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait()
+                )
+                procs.append(ManagedProcess("camera", camera, Path(logs)))
+                stamps = [arrivals.get(timeout=60) for _ in range(frames + warmup)]
+                sub.undeclare()
+        finally:
+            stop_all(procs)
+    timed = stamps[warmup:]
+    return (len(timed) - 1) / (timed[-1] - timed[0])
 
 
 def service_layout() -> tuple[int, int]:

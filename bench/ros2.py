@@ -14,7 +14,6 @@ Also ``python -m bench.ros2 relay -e ENDPOINT``: the anchor relay itself.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import signal
 import statistics
@@ -30,6 +29,7 @@ from services.ros2 import wire
 from shared import messages as m
 from shared import rosmsg
 from shared.procs import ManagedProcess, free_port, visionmesh, wait_for
+from shared.zsession import closed_config
 from tests.samples import bgr_frame, detections, person
 
 RELAY_IN, RELAY_OUT = "bench/relay/in", "bench/relay/out"
@@ -37,14 +37,7 @@ CORE_TICKS = os.sysconf("SC_CLK_TCK")
 
 
 def _session(listen: str | None = None, connect: str | None = None) -> zenoh.Session:
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    if listen:
-        conf.insert_json5("listen/endpoints", json.dumps([listen]))
-    if connect:
-        conf.insert_json5("connect/endpoints", json.dumps([connect]))
-    return zenoh.open(conf)
+    return zenoh.open(closed_config(listen=[listen] if listen else [], connect=[connect] if connect else []))
 
 
 def relay_main(endpoint: str) -> int:
@@ -140,10 +133,8 @@ def _latency(setup: Setup, via: str, count: int, rate: float) -> float:
     sub = setup.session.declare_subscriber(key_out, on)
     pub = setup.session.declare_publisher(key_in, encoding=zenoh.Encoding(m.Detections.wire_encoding()), express=True)
     try:
-        deadline = time.monotonic() + 10
-        while not lat and time.monotonic() < deadline:  # routes and matching settle first
-            pub.put(m.encode(_detections(0)))
-            time.sleep(0.05)
+        # Routes and matching settle first: one message at a time until one comes back.
+        wait_for(lambda: pub.put(m.encode(_detections(0))) or lat, 10, 0.05)
         lat.clear()
         for seq in range(1, count + 1):
             pub.put(m.encode(_detections(seq)))
@@ -165,10 +156,8 @@ def _cpu_percent(setup: Setup, via: str, seconds: float, fps: float = 30.0) -> f
     sub = setup.session.declare_subscriber(key_out, lambda s: got.append(len(s.payload)))
     pub = setup.session.declare_publisher(key_in, encoding=zenoh.Encoding(m.Frame.wire_encoding()))
     try:
-        deadline = time.monotonic() + 10
-        while not got and time.monotonic() < deadline:  # the bridge subscribes to frames once matched
-            pub.put(m.encode(_frame(0, pixels)))
-            time.sleep(0.1)
+        # The bridge subscribes to frames once matched: one at a time until one comes through.
+        wait_for(lambda: pub.put(m.encode(_frame(0, pixels))) or got, 10, 0.1)
         cpu0, t0, n0 = _cpu_s(proc.pid), time.monotonic(), len(got)
         next_t = t0
         seq = 0

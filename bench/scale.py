@@ -15,7 +15,6 @@ cores.
 
 from __future__ import annotations
 
-import json
 import secrets
 import sys
 import tempfile
@@ -31,6 +30,7 @@ from bench import hosts
 from bench.common import Row, assets_dir, interleaved, median
 from shared import messages as m
 from shared.procs import ManagedProcess, free_port, retry_port_clash, stop_all, visionmesh, wait_for
+from shared.zsession import closed_config
 
 BENCH = "scale"
 FPS = 15
@@ -82,11 +82,8 @@ class Mesh:
             visionmesh("router", "-l", self.endpoint, "--no-multicast-scouting", "--prefix", "benchrouter"),
             log_dir,
         )
-        conf = zenoh.Config()
-        conf.insert_json5("mode", '"client"')
-        conf.insert_json5("connect/endpoints", json.dumps([self.endpoint]))
-        conf.insert_json5("scouting/multicast/enabled", "false")
-        self.session = wait_for(lambda: self._open(conf), 20, 0.2, procs=[self.router], what="router session")
+        conf = closed_config(connect=[self.endpoint], mode="client")
+        self.session = wait_for(lambda: self._open(conf), 20, 0.2, procs=[self.router], what="a router session")
 
     @staticmethod
     def _open(conf):
@@ -136,7 +133,7 @@ def measure(mesh: Mesh, cams: int, replicas: int, seconds: float) -> dict:
             90,
             0.2,
             procs=[procs[-1]],
-            what="detectors and tracker ready",
+            what="the detectors and the tracker",
         )
         for c in range(cams):
             procs.append(

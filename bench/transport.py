@@ -6,7 +6,7 @@ import json
 import subprocess
 
 from bench.common import REPO, Row, interleaved, median, python, ratio_row
-from shared.procs import free_port
+from shared.procs import free_port, spawn
 
 
 def _pair(mode: str, shm: bool, count: int, rate: float) -> dict:
@@ -23,29 +23,20 @@ def _pair(mode: str, shm: bool, count: int, rate: float) -> dict:
         "--shm",
         str(int(shm)),
     ]
-    sub = subprocess.Popen(
-        [python(), "-m", "bench.transport_peer", "sub", *common],
-        cwd=REPO,
-        stdout=subprocess.PIPE,
-        text=True,
-        start_new_session=True,
-    )
+    peer = [python(), "-m", "bench.transport_peer"]
+    sub = spawn([*peer, "sub", *common], cwd=REPO, stdout=subprocess.PIPE, text=True)
+    pub = None
     try:
         assert sub.stdout.readline().strip() == "ready"
-        pub = subprocess.run(
-            [python(), "-m", "bench.transport_peer", "pub", *common],
-            cwd=REPO,
-            timeout=120,
-            start_new_session=True,
-            check=False,
-        )
-        assert pub.returncode == 0
+        pub = spawn([*peer, "pub", *common], cwd=REPO)
+        assert pub.wait(120) == 0
         out, _ = sub.communicate(timeout=60)
         return json.loads(out.strip().splitlines()[-1])
     finally:
-        if sub.poll() is None:
-            sub.kill()
-            sub.wait()
+        for proc in (sub, pub):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+                proc.wait()
 
 
 def run(quick: bool = False) -> list[Row]:
