@@ -4,10 +4,10 @@ on a scene built here (still, a person walking through, still), with the real YO
 from __future__ import annotations
 
 import queue
-import time
 
 import msgspec
 
+from shared.procs import wait_for
 from tests.motion.scene import write_scene
 
 FPS = 10  # a folder's own media rate: stamps, which the gate and the tracker go by, follow the wall clock
@@ -37,24 +37,26 @@ def test_gated_detector_skips_still_frames_and_counts_the_person_once(mesh, shar
     )
     assert camera.wait(60) == 0, camera.log_tail()
     detections: dict[int, bool] = {}  # seq -> skipped
-    new_events = []
-    deadline = time.monotonic() + 20
-    while time.monotonic() < deadline and (total - 1 not in detections or not new_events):
-        try:
-            kind, payload = inbox.get(timeout=0.5)
-        except queue.Empty:
-            continue
-        msg = msgspec.msgpack.decode(payload)
-        if kind == "detections":
-            detections[msg["seq"]] = msg.get("skipped", False)
-        elif msg["kind"] == "new":
-            new_events.append(msg)
-    time.sleep(0.5)  # let the tracker's events for the last frames arrive
-    while not inbox.empty():
-        kind, payload = inbox.get()
-        msg = msgspec.msgpack.decode(payload)
-        if kind == "events" and msg["kind"] == "new":
-            new_events.append(msg)
+    events = []
+
+    def take() -> None:
+        while not inbox.empty():
+            kind, payload = inbox.get()
+            msg = msgspec.msgpack.decode(payload)
+            if kind == "detections":
+                detections[msg["seq"]] = msg.get("skipped", False)
+            else:
+                events.append(msg)
+
+    def tracker_counters() -> dict:
+        return mesh.stats("tracker", "trk").counters
+
+    # Every frame detected (or skipped) and tracked, then every event the tracker published here.
+    wait_for(lambda: take() or total - 1 in detections, 20, what="the last frame's detections")
+    wait_for(lambda: tracker_counters().get("frames_tracked", 0) >= len(detections), 10, what="the tracker")
+    published = tracker_counters().get("events_published", 0)
+    wait_for(lambda: take() or len(events) >= published, 10, what=f"the tracker's {published} events")
+    new_events = [e for e in events if e["kind"] == "new"]
     for sub in subs:
         sub.undeclare()
     counters = mesh.stats("detector", "det").counters
