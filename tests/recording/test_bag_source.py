@@ -12,6 +12,7 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 
 from shared import messages as m
 from shared import rosmsg
+from shared.procs import wait_for
 from tests.recording.runs import VIDEO, lossless_up
 
 FRAMES = 20
@@ -67,7 +68,7 @@ def test_bag_plays_live_paced_by_its_stamps(mesh, tmp_path, shared_data, plugin,
     )
     cam = mesh.start("camera", "camera", "--source", str(tmp_path / "bag"), "--no-loop")
     assert cam.wait(60) == 0, cam.log()
-    time.sleep(0.3)
+    wait_for(lambda: len(arrivals) >= len(stamps), 5)  # the last frames may still be on their way
     sub.undeclare()
     got = [f for _, f in arrivals]
     assert [f.stamp_ns for f in got] == stamps, "frames carry the recorded capture times"
