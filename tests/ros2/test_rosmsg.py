@@ -10,6 +10,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from shared import messages as m
 from shared import rosmsg
+from tests.ros2.robot_run import boxes2d
 from tests.samples import detections, person
 
 STAMP = 1794873813091001820
@@ -152,19 +153,7 @@ def test_detections_and_tracks_as_detection2darray():
     out = rosmsg.deserialize(rosmsg.serialize(rosmsg.detections_msg(dets, "cam0_optical_frame")), name)
     assert out.header.frame_id == "cam0_optical_frame"
     assert out.header.stamp.sec * 10**9 + out.header.stamp.nanosec == STAMP
-    got = [
-        (
-            d.bbox.center.position.x,
-            d.bbox.center.position.y,
-            d.bbox.size_x,
-            d.bbox.size_y,
-            d.results[0].hypothesis.class_id,
-            d.results[0].hypothesis.score,
-            d.id,
-        )
-        for d in out.detections
-    ]
-    assert got == [(60, 120, 100, 200, "person", 0.9, ""), (310, 130, 20, 60, "bottle", 0.5, "")]
+    assert boxes2d(out) == [(60, 120, 100, 200, "person", 0.9, ""), (310, 130, 20, 60, "bottle", 0.5, "")]
     out = rosmsg.deserialize(rosmsg.serialize(rosmsg.tracks_msg(tracks, "f")), name)
     assert [d.id for d in out.detections] == ["7"]
 
