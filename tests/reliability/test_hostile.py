@@ -125,6 +125,21 @@ def moved(before: dict, after: dict, *names: str) -> int:
     return sum(after.get(n, 0) - before.get(n, 0) for n in names)
 
 
+def counted(pipeline, attack, service: str, counter: str, at_least: int = 1, timeout: float = 10.0) -> None:
+    """Wait until ``service`` has counted ``at_least`` more ``counter`` than before the attack."""
+    wait_until(
+        lambda: moved(attack[service], pipeline.counters(service), counter) >= at_least,
+        timeout,
+        f"{service} to count {at_least} {counter}",
+    )
+
+
+def tiny_frame(**fields) -> m.Frame:
+    """A 2x2 mono8 frame of camera cam0, seq 1, taken now; ``fields`` set any other."""
+    values = dict(camera_id="cam0", seq=1, stamp_ns=time.time_ns(), width=2, height=2, encoding="mono8")
+    return m.Frame(**{**values, "data": memoryview(b"\0" * 4), **fields})
+
+
 def detections(camera: str, seq: int, boxes: int = 1, stamp: int | None = None, **kw) -> m.Detections:
     stamp = stamp or time.time_ns()
     det = m.Detection(class_id=0, label="person", score=0.9, box=[10.0, 10.0, 60.0, 120.0])
@@ -182,39 +197,22 @@ def header(seq: int, stamp: int | None = None, stream: str = "") -> bytes:
 
 def test_long_camera_id(pipeline, attack):
     long_id = "x" * 70_000
-    frame = m.Frame(
-        camera_id="cam0",
-        seq=1,
-        stamp_ns=time.time_ns(),
-        width=2,
-        height=2,
-        encoding="mono8",
-        data=memoryview(b"\0" * 4),
-    )
+    frame = tiny_frame()
     pipeline.put("vm/evil/frame", raw_payload(frame, camera_id=long_id), m.Frame.wire_encoding(), header(1))
     pipeline.put(
         "vm/cam0/detections", raw_payload(detections("cam0", 1), camera_id=long_id), m.Detections.wire_encoding()
     )
-    wait_until(lambda: moved(attack["tracker"], pipeline.counters("tracker"), "decode_errors") >= 1, 10)
-    wait_until(lambda: moved(attack["monitor"], pipeline.counters("monitor"), "decode_errors") >= 1, 10)
-    wait_until(lambda: moved(attack["detector"], pipeline.counters("detector"), "decode_errors") >= 1, 10)
+    counted(pipeline, attack, "tracker", "decode_errors")
+    counted(pipeline, attack, "monitor", "decode_errors")
+    counted(pipeline, attack, "detector", "decode_errors")
 
 
 def test_empty_camera_id(pipeline, attack):
-    frame = m.Frame(
-        camera_id="cam0",
-        seq=1,
-        stamp_ns=time.time_ns(),
-        width=2,
-        height=2,
-        encoding="mono8",
-        data=memoryview(b"\0" * 4),
-        assignee="det",
-    )
+    frame = tiny_frame(assignee="det")
     pipeline.put("vm/evil/frame", raw_payload(frame, camera_id=""), m.Frame.wire_encoding(), header(1))
     pipeline.put("vm/cam0/detections", raw_payload(detections("cam0", 1), camera_id=""), m.Detections.wire_encoding())
-    wait_until(lambda: moved(attack["detector"], pipeline.counters("detector"), "decode_errors") >= 1, 10)
-    wait_until(lambda: moved(attack["tracker"], pipeline.counters("tracker"), "decode_errors") >= 1, 10)
+    counted(pipeline, attack, "detector", "decode_errors")
+    counted(pipeline, attack, "tracker", "decode_errors")
 
 
 def _monitor_stage(pipeline, stage: str) -> dict:
@@ -244,13 +242,13 @@ def test_10000_boxes_for_an_invented_camera(pipeline, attack):
     )
     for _seq in range(3):
         pipeline.put("vm/invented/detections", payload, m.Detections.wire_encoding())
-    wait_until(lambda: moved(attack["tracker"], pipeline.counters("tracker"), "decode_errors") >= 3, 20)
+    counted(pipeline, attack, "tracker", "decode_errors", 3, 20)
 
 
 def test_max_boxes_for_an_invented_camera(pipeline, attack):
     for seq in range(3):
         pipeline.send("vm/invented2/detections", detections("invented2", seq, boxes=m.MAX_OBJECTS))
-    wait_until(lambda: moved(attack["tracker"], pipeline.counters("tracker"), "detections_cut") >= 1, 20)
+    counted(pipeline, attack, "tracker", "detections_cut", 1, 20)
 
 
 def test_300_invented_cameras(pipeline, attack):
@@ -272,7 +270,7 @@ def test_300_invented_cameras(pipeline, attack):
             pipeline.send(f"vm/{cam}/frame", frame, attachment=header(seq))
             pipeline.put(f"vm/{cam}/header", header(seq))
         pipeline.send(f"vm/{cam}/detections", detections(cam, 0))
-    wait_until(lambda: moved(attack["monitor"], pipeline.counters("monitor"), "cameras_refused") >= 200, 30)
+    counted(pipeline, attack, "monitor", "cameras_refused", 200, 30)
     cameras = json.loads(pipeline.http_get("/api/stats")[1])["cameras"]
     assert len(cameras) <= 64, len(cameras)
 
@@ -280,7 +278,7 @@ def test_300_invented_cameras(pipeline, attack):
 def test_300_invented_cameras_tracker(pipeline, attack):
     for i in range(300):
         pipeline.send(f"vm/trk{i}/detections", detections(f"trk{i}", 0))
-    wait_until(lambda: moved(attack["tracker"], pipeline.counters("tracker"), "cameras_refused") >= 200, 30)
+    counted(pipeline, attack, "tracker", "cameras_refused", 200, 30)
 
 
 def test_16384_square_jpeg(pipeline, attack):
@@ -314,8 +312,8 @@ def test_big_thumbnails_then_get_events(pipeline, attack):
         )
     for i in range(100):
         pipeline.send("vm/cam0/events", event("cam0", 20_000 + i, thumbnail=b"\xff" * m.MAX_THUMBNAIL_BYTES))
-    wait_until(lambda: moved(attack["monitor"], pipeline.counters("monitor"), "decode_errors") >= 100, 30)
-    wait_until(lambda: moved(attack["monitor"], pipeline.counters("monitor"), "thumbnails_dropped") >= 100, 30)
+    counted(pipeline, attack, "monitor", "decode_errors", 100, 30)
+    counted(pipeline, attack, "monitor", "thumbnails_dropped", 100, 30)
     status, body = pipeline.http_get("/api/events")
     assert status == 200 and len(body) < 16 * 2**20, len(body)
 
@@ -335,8 +333,8 @@ def test_label_and_instance_spam(pipeline, attack):
                 stamp_ns=time.time_ns(),
             ),
         )
-    wait_until(lambda: moved(attack["monitor"], pipeline.counters("monitor"), "labels_capped") >= 1, 30)
-    wait_until(lambda: moved(attack["monitor"], pipeline.counters("monitor"), "services_refused") >= 1, 30)
+    counted(pipeline, attack, "monitor", "labels_capped", 1, 30)
+    counted(pipeline, attack, "monitor", "services_refused", 1, 30)
     metrics = pipeline.http_get("/metrics")[1].decode()
     labels = {line.split('label="')[1].split('"')[0] for line in metrics.splitlines() if 'label="' in line}
     stats = json.loads(pipeline.http_get("/api/stats")[1])
@@ -375,11 +373,11 @@ def test_huge_http_url_and_header(pipeline, attack):
         b"GET / HTTP/1.1\r\nHost: localhost\r\nX-Big: " + b"a" * 100_000 + b"\r\n\r\n",
     ):
         assert _raw_http(pipeline.http, request).startswith(b"HTTP/1.0 400"), request[:40]
-    wait_until(lambda: moved(attack["monitor"], pipeline.counters("monitor"), "http_bad_requests") >= 2, 10)
+    counted(pipeline, attack, "monitor", "http_bad_requests", 2, 10)
 
 
 def test_foreign_host_header(pipeline, attack):
     status, _ = pipeline.http_get("/api/stats", host="evil.example.com")
     assert status == 421
     assert pipeline.http_get("/api/stats", host=f"localhost:{pipeline.http}")[0] == 200
-    wait_until(lambda: moved(attack["monitor"], pipeline.counters("monitor"), "http_bad_host") >= 1, 10)
+    counted(pipeline, attack, "monitor", "http_bad_host")
