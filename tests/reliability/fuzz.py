@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import msgspec
 
 from shared import messages as m
+from tests import samples
 
 INT64_MAX = m.INT64_MAX
 UINT64_MAX = 2**64 - 1
@@ -81,20 +82,9 @@ class Fuzzer:
                 stream="fz",
             )
         if msg_type is m.Detections:
-            return m.Detections(
-                camera_id=cam,
-                seq=seq,
-                stamp_ns=stamp,
-                width=640,
-                height=480,
-                model="fz",
-                instance="fz",
-                preprocess_ms=1.0,
-                inference_ms=2.0,
-                postprocess_ms=0.5,
-                publish_ns=stamp,
-                detections=[self._detection() for _ in range(r.randint(1, 4))],
-            )
+            objects = [self._detection() for _ in range(r.randint(1, 4))]
+            timings = {"preprocess_ms": 1.0, "inference_ms": 2.0, "postprocess_ms": 0.5}
+            return samples.detections(objects, cam, seq, stamp, model="fz", instance="fz", publish_ns=stamp, **timings)
         if msg_type is m.Tracks:
             return m.Tracks(
                 camera_id=cam,

@@ -21,6 +21,7 @@ import zenoh
 
 from shared import messages as m
 from shared.procs import free_port
+from tests import samples
 from tests.harness import Mesh, visionmesh
 from tests.reliability.test_malformed import memory_mb, wait_until
 from tests.unit.test_frame_bounds import forged_size
@@ -142,21 +143,9 @@ def tiny_frame(**fields) -> m.Frame:
 
 def detections(camera: str, seq: int, boxes: int = 1, stamp: int | None = None, **kw) -> m.Detections:
     stamp = stamp or time.time_ns()
-    det = m.Detection(class_id=0, label="person", score=0.9, box=[10.0, 10.0, 60.0, 120.0])
-    return m.Detections(
-        camera_id=camera,
-        seq=seq,
-        stamp_ns=stamp,
-        width=320,
-        height=240,
-        model="fz",
-        instance=kw.get("instance", "fz"),
-        preprocess_ms=1,
-        inference_ms=1,
-        postprocess_ms=1,
-        publish_ns=stamp,
-        detections=[det] * boxes,
-    )
+    det = samples.person([10.0, 10.0, 60.0, 120.0], 0.9)
+    header = {"width": 320, "height": 240, "model": "fz", "instance": kw.get("instance", "fz"), "publish_ns": stamp}
+    return samples.detections([det] * boxes, camera, seq, stamp, **header)
 
 
 def event(camera: str, track_id: int, label: str = "person", thumbnail: bytes = b"") -> m.TrackEvent:

@@ -19,6 +19,7 @@ import zenoh
 
 from shared import messages as m
 from shared.procs import wait_for
+from tests import samples
 from tests.reliability.fuzz import Case, Fuzzer
 
 N = 10_000
@@ -155,20 +156,8 @@ def valid_frame(shared_data: Path, seq: int, assignee: str = "") -> m.Frame:
 
 def detections(seq: int, x: float = 100.0, stamp_ns: int | None = None) -> m.Detections:
     stamp = stamp_ns or time.time_ns()
-    return m.Detections(
-        camera_id="cam0",
-        seq=seq,
-        stamp_ns=stamp,
-        width=640,
-        height=480,
-        model="fz",
-        instance="fz",
-        preprocess_ms=1,
-        inference_ms=1,
-        postprocess_ms=1,
-        publish_ns=stamp,
-        detections=[m.Detection(class_id=0, label="person", score=0.9, box=[x, 100.0, x + 60, 260.0])],
-    )
+    person = samples.person([x, 100.0, x + 60, 260.0], 0.9)
+    return samples.detections([person], seq=seq, stamp_ns=stamp, model="fz", instance="fz", publish_ns=stamp)
 
 
 def msg_case(msg: m.Message) -> Case:
