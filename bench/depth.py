@@ -52,19 +52,7 @@ def _session() -> zenoh.Session:
 
 
 def _send(session: zenoh.Session, depth: np.ndarray) -> None:
-    info = m.CameraInfo(
-        camera_id="cam0",
-        stamp_ns=STAMP,
-        width=640,
-        height=480,
-        fx=INTR.fx,
-        fy=INTR.fy,
-        cx=INTR.cx,
-        cy=INTR.cy,
-        distortion_model=INTR.distortion_model,
-        d=list(INTR.d),
-        frame_id="cam0_optical_frame",
-    )
+    info = m.CameraInfo.of("cam0", STAMP, INTR, "cam0_optical_frame")
     session.put("vm/cam0/camera_info", m.encode(info), encoding=m.CameraInfo.wire_encoding())
     msg = m.DepthFrame(
         camera_id="cam0",

@@ -360,6 +360,26 @@ class CameraInfo(Message, kw_only=True):
         " the base frame, x y z qx qy qz qw (as tf2 static_transform_publisher); empty: none.",
     ) = []
 
+    @classmethod
+    def of(cls, camera_id: str, stamp_ns: int, intr, frame_id: str, transform=None) -> CameraInfo:
+        """From ``shared.geometry.Intrinsics`` (or anything with its fields) and, where the
+        camera has extrinsics, a ``shared.geometry.StaticTransform`` from base to optical."""
+        return cls(
+            camera_id=camera_id,
+            stamp_ns=stamp_ns,
+            width=intr.width,
+            height=intr.height,
+            fx=intr.fx,
+            fy=intr.fy,
+            cx=intr.cx,
+            cy=intr.cy,
+            distortion_model=intr.distortion_model,
+            d=list(intr.d),
+            frame_id=transform.child_frame if transform else frame_id,
+            base_frame_id=transform.parent_frame if transform else "",
+            base_from_optical=transform.as_list() if transform else [],
+        )
+
 
 MAX_STATUS_ENTRIES = 16384
 """Counters or gauges in one Status (a tracker keeps some per camera and label); info: 1024."""

@@ -137,23 +137,6 @@ class RGBDPublisher:
         transform = self.transform or getattr(self.source, "transform", None)
         if self._info_pub is None:
             self._info_pub = self.svc.publisher(self.svc.keys.camera_info(self.camera_id), m.CameraInfo, lossless=True)
-        self._info_pub.put(
-            m.encode(
-                m.CameraInfo(
-                    camera_id=self.camera_id,
-                    stamp_ns=frame.stamp_ns,
-                    width=intr.width,
-                    height=intr.height,
-                    fx=intr.fx,
-                    fy=intr.fy,
-                    cx=intr.cx,
-                    cy=intr.cy,
-                    distortion_model=intr.distortion_model,
-                    d=list(intr.d),
-                    frame_id=transform.child_frame if transform else self.optical_frame,
-                    base_frame_id=transform.parent_frame if transform else "",
-                    base_from_optical=transform.as_list() if transform else [],
-                )
-            )
-        )
+        info = m.CameraInfo.of(self.camera_id, frame.stamp_ns, intr, self.optical_frame, transform)
+        self._info_pub.put(m.encode(info))
         self.svc.counters["camera_info_published"] += 1
