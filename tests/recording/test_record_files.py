@@ -16,6 +16,8 @@ from mcap.stream_reader import StreamReader
 
 from services.recorder.reading import Recording
 from shared import messages as m
+from shared.procs import wait_for
+from tests.samples import bgr_frame
 
 KEY = "vm/cam0/frame"
 
@@ -26,20 +28,8 @@ def publish_noise(session: zenoh.Session, stop: threading.Event, period_s: float
     rng = np.random.default_rng(0)
     seq = 0
     while not stop.wait(period_s):
-        data = rng.integers(0, 256, 320 * 240 * 3, np.uint8)
-        pub.put(
-            m.encode(
-                m.Frame(
-                    camera_id="cam0",
-                    seq=seq,
-                    stamp_ns=time.time_ns(),
-                    width=320,
-                    height=240,
-                    encoding="bgr8",
-                    data=memoryview(data).cast("B"),
-                )
-            )
-        )
+        noise = rng.integers(0, 256, (240, 320, 3), np.uint8)
+        pub.put(m.encode(bgr_frame(noise, seq=seq, stamp_ns=time.time_ns())))
         seq += 1
 
 
@@ -50,13 +40,6 @@ def start_recording(mesh, out, *args):
     thread = threading.Thread(target=publish_noise, args=(mesh.session, stop), daemon=True)
     thread.start()
     return rec, stop, thread
-
-
-def wait_until(condition, timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while not condition():
-        assert time.monotonic() < deadline, what
-        time.sleep(0.05)
 
 
 def frame_seqs(entries) -> list[int]:
@@ -71,7 +54,7 @@ def test_a_killed_recorder_leaves_a_file_readable_up_to_its_last_complete_chunk(
     out = tmp_path / "crash.mcap"
     rec, stop, thread = start_recording(mesh, out, "--chunk-kb", "256", "--compression", "lz4")
     try:
-        wait_until(lambda: out.exists() and out.stat().st_size > 2_500_000, 30, "the recording grows")
+        wait_for(lambda: out.exists() and out.stat().st_size > 2_500_000, 30, what="the recording grows")
         rec.kill9()
     finally:
         stop.set()
@@ -104,7 +87,7 @@ def test_split_files_are_each_valid_and_in_order_and_ctrl_c_finishes_them(mesh, 
     folder = tmp_path / "split"
     rec, stop, thread = start_recording(mesh, folder, "--split-size", "1")
     try:
-        wait_until(lambda: len(list(folder.glob("*.mcap"))) >= 3, 30, "three files")
+        wait_for(lambda: len(list(folder.glob("*.mcap"))) >= 3, 30, what="three files")
         rec.popen.send_signal(signal.SIGINT)
         assert rec.wait(10) == 0, rec.log()
     finally:
@@ -141,7 +124,7 @@ def test_jpeg_images_are_encoded_once_for_both_channels(mesh, tmp_path):
     thread = threading.Thread(target=publish_noise, args=(mesh.session, stop, 0.05), daemon=True)
     thread.start()
     try:
-        wait_until(lambda: out.exists() and out.stat().st_size > 1_000_000, 30, "some frames")
+        wait_for(lambda: out.exists() and out.stat().st_size > 1_000_000, 30, what="some frames")
     finally:
         stop.set()
         thread.join(5)

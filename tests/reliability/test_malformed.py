@@ -142,16 +142,7 @@ def frame_case(frame: m.Frame, assignee: str = "") -> Case:
 
 def valid_frame(shared_data: Path, seq: int, assignee: str = "") -> m.Frame:
     image = cv2.resize(cv2.imread(str(shared_data / "images" / "000000000139.jpg")), (320, 240))
-    return m.Frame(
-        camera_id="cam0",
-        seq=seq,
-        stamp_ns=time.time_ns(),
-        width=320,
-        height=240,
-        encoding="bgr8",
-        data=memoryview(image.tobytes()),
-        assignee=assignee,
-    )
+    return samples.bgr_frame(image, seq=seq, stamp_ns=time.time_ns(), assignee=assignee)
 
 
 def detections(seq: int, x: float = 100.0, stamp_ns: int | None = None) -> m.Detections:
