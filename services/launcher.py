@@ -125,10 +125,11 @@ MODULES = {
 }
 
 
-def detector_layout(mode: str, replicas: int) -> tuple[int, int]:
+def detector_layout(flow: str, replicas: int, workers: int = 0) -> tuple[int, int]:
     """(workers, threads) per detector beside the rest of the pipeline: the detector's own
-    layout rule (services/detector/layout.py, measured in bench/pipeline.py)."""
-    return layout(mode, replicas, usable_cpus(), beside_pipeline=True)
+    layout rule (services/detector/layout.py, measured in bench/pipeline.py); ``workers``
+    fixed by ``up --workers``, the threads follow from it."""
+    return layout(flow, replicas, usable_cpus(), workers=workers, beside_pipeline=True)
 
 
 def available(service: str) -> bool:
@@ -240,8 +241,8 @@ def _service_flags(service: str, s: UpSettings, cam: CameraPlan | None) -> list[
         flags += ["--flow", s.flow]
         flags += ["--model", s.model] if s.model else []
         flags += ["--assets", s.assets] if s.assets else []
-        workers, threads = detector_layout(s.flow, s.replicas)
-        flags += ["--workers", str(s.workers or workers), "--threads", str(s.threads or threads)]
+        workers, threads = detector_layout(s.flow, s.replicas, s.workers)
+        flags += ["--workers", str(workers), "--threads", str(s.threads or threads)]
         flags += ["--score", str(s.score)] if s.score is not None else []
         flags += ["--motion-gate"] if s.motion else []
         flags += ["--classes", ",".join(s.classes)] if s.classes else []
