@@ -14,12 +14,11 @@ import os
 import re
 import subprocess
 import time
-import urllib.request
 from pathlib import Path
 
-from shared.procs import wait_for
 from tests.deploy import REPO, environment, image_env, load_compose, mounts, services
 from tests.harness import Mesh, Proc, free_port, visionmesh
+from tests.helpers_up import wait_tracked
 
 ROUTER_SERVICE, ROUTER_PORT = "zenoh", 7447
 
@@ -55,11 +54,6 @@ class LocalDeployment:
         return {k: self.rewrite(v, svc) for k, v in {**image_env(), **environment(svc)}.items()}
 
 
-def _get_json(url: str) -> dict:
-    with urllib.request.urlopen(url, timeout=2) as response:
-        return json.loads(response.read())
-
-
 def test_compose_services_run_as_processes(mesh: Mesh, shared_data: Path, tmp_path: Path):
     compose = load_compose()  # defaults only: what a bare `docker compose up` gets
     to_start = {name: svc for name, svc in services(compose).items() if name != ROUTER_SERVICE}
@@ -88,19 +82,7 @@ def test_compose_services_run_as_processes(mesh: Mesh, shared_data: Path, tmp_pa
         for proc in plist:
             mesh.wait_ready(name, "*", timeout=60, proc=proc)
 
-    stats_url = f"http://127.0.0.1:{local.published[8080]}/api/stats"
-
-    def camera_stats() -> dict:
-        try:
-            return _get_json(stats_url).get("cameras", {}).get("cam0", {})
-        except OSError:
-            return {}
-
-    def tracked_camera() -> dict | None:
-        cam = camera_stats()
-        return cam if cam.get("stages", {}).get("tracks", {}).get("frames", 0) >= 20 else None
-
-    cam = wait_for(tracked_camera, 45, step=0.5) or camera_stats()
+    cam = wait_tracked(f"http://127.0.0.1:{local.published[8080]}", 20, 45)
     logs = "\n".join(f"--- {p.name}\n{p.log()[-1500:]}" for p in mesh.procs)
     stages = cam.get("stages", {})
     print("monitor /api/stats cam0:", json.dumps({k: cam.get(k) for k in ("stages", "latency_ms", "inference_ms")}))

@@ -9,9 +9,8 @@ import psutil
 import pytest
 from prometheus_client.parser import text_string_to_metric_families
 
-from tests.harness import Proc, free_port, visionmesh
-
-VIDEO = "videos/one-by-one-person-detection.mp4"
+from tests.harness import free_port, visionmesh
+from tests.helpers_up import LOSSLESS_ONCE, on_assets, start_up, wait_tracked
 
 
 def children_of(pid: int) -> list[psutil.Process]:
@@ -35,25 +34,16 @@ def test_lossless_run_of_the_demo_video(shared_data, tmp_path):
     """Every frame in, detected and tracked once; six people walk through, six are counted."""
     summary = tmp_path / "s.json"
     port = free_port()
-    up = Proc(
-        "up",
-        visionmesh(
-            "up",
-            "--flow",
-            "lossless",
-            "--no-loop",
-            "--source",
-            str(shared_data / VIDEO),
-            "--assets",
-            str(shared_data),
-            "--summary-json",
-            str(summary),
-            "--http",
-            f"127.0.0.1:{port}",
-            "--log-level",
-            "warning",
-        ),
+    up = start_up(
         tmp_path,
+        *LOSSLESS_ONCE,
+        *on_assets(shared_data),
+        "--summary-json",
+        str(summary),
+        "--http",
+        f"127.0.0.1:{port}",
+        "--log-level",
+        "warning",
     )
     try:
         code = up.wait(240)
@@ -73,35 +63,12 @@ def test_lossless_run_of_the_demo_video(shared_data, tmp_path):
 def test_live_run_reports_latency_and_metrics(shared_data, tmp_path):
     port = free_port()
     door = f"tcp/127.0.0.1:{free_port()}"
-    up = Proc(
-        "up",
-        visionmesh(
-            "up",
-            "--source",
-            str(shared_data / VIDEO),
-            "--assets",
-            str(shared_data),
-            "--http",
-            f"127.0.0.1:{port}",
-            "--listen",
-            door,
-            "--log-level",
-            "warning",
-        ),
-        tmp_path,
+    up = start_up(
+        tmp_path, *on_assets(shared_data), "--http", f"127.0.0.1:{port}", "--listen", door, "--log-level", "warning"
     )
     base = f"http://127.0.0.1:{port}"
     try:
-        deadline = time.monotonic() + 90
-        cam = {}
-        while time.monotonic() < deadline:
-            try:
-                cam = json.loads(http_get(base + "/api/stats")).get("cameras", {}).get("cam0", {})
-            except OSError:
-                cam = {}
-            if cam.get("stages", {}).get("tracks", {}).get("frames", 0) >= 40:
-                break
-            time.sleep(0.5)
+        cam = wait_tracked(base, 40, 90)
         assert up.alive(), up.log()[-3000:]
         print("live stats:", json.dumps({k: cam.get(k) for k in ("stages", "latency_ms", "inference_ms")}))
         assert cam["stages"]["frame"]["fps"] == pytest.approx(10, abs=1.5)  # the video's own rate
