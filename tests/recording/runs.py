@@ -5,14 +5,15 @@ from __future__ import annotations
 
 import json
 import threading
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import zenoh
 
 from shared import messages as m
+from shared.procs import wait_for
 from tests.harness import Proc, client_config, free_port, visionmesh
+from tests.helpers_up import LOSSLESS_ONCE, QUIET, start_up
 
 VIDEO = "videos/one-by-one-person-detection.mp4"
 CAMERA_ARGS = "--start-frame 300 --end-frame 360"
@@ -34,9 +35,8 @@ class Inbox:
             self.items.append(msg)
 
     def wait_for(self, count: int, timeout: float) -> list:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline and len(self.items) < count:
-            time.sleep(0.05)
+        """The messages once there are ``count`` of them, or those there are after ``timeout``."""
+        wait_for(lambda: len(self.items) >= count, timeout)
         with self.lock:
             return list(self.items)
 
@@ -73,30 +73,22 @@ def lossless_up(
     try:
         tracks = Inbox(session, "vm/*/tracks", m.Tracks)
         detections = Inbox(session, "vm/*/detections", m.Detections)
-        up = Proc(
-            "up",
-            visionmesh(
-                "up",
-                "--flow",
-                "lossless",
-                "--no-loop",
-                "--source",
-                source,
-                "--assets",
-                str(shared_data),
-                "--listen",
-                door,
-                "--http",
-                "",
-                "--summary-json",
-                str(summary),
-                "--quiet",
-                "--log-level",
-                "warning",
-                "--camera-args",
-                camera_args,
-            ),
+        up = start_up(
             tmp,
+            *LOSSLESS_ONCE,
+            "--source",
+            source,
+            "--assets",
+            str(shared_data),
+            "--listen",
+            door,
+            "--http",
+            "",
+            "--summary-json",
+            str(summary),
+            *QUIET,
+            "--camera-args",
+            camera_args,
         )
         try:
             code = up.wait(150)
