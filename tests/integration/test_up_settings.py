@@ -11,9 +11,10 @@ import msgspec
 import zenoh
 
 from shared import messages as m
+from shared.procs import wait_for
 from tests.harness import Proc, client_config, free_port, visionmesh
-
-VIDEO = "videos/one-by-one-person-detection.mp4"
+from tests.helpers_up import DEMO_VIDEO as VIDEO
+from tests.helpers_up import LOSSLESS_ONCE, QUIET, on_assets, start_up
 
 
 def test_settings_file_configures_each_camera(shared_data, tmp_path):
@@ -103,30 +104,17 @@ def test_two_sources_lossless_verdict_covers_both(shared_data, tmp_path):
     taken.bind(("127.0.0.1", 0))
     taken.listen(1)
     asked = taken.getsockname()[1]
-    up = Proc(
-        "up",
-        visionmesh(
-            "up",
-            "--flow",
-            "lossless",
-            "--no-loop",
-            "--max-frames",
-            "25",
-            "--source",
-            str(shared_data / VIDEO),
-            "--source",
-            str(shared_data / VIDEO),
-            "--assets",
-            str(shared_data),
-            "--summary-json",
-            str(summary),
-            "--http",
-            f"127.0.0.1:{asked}",
-            "--log-level",
-            "warning",
-            "--quiet",
-        ),
+    up = start_up(
         tmp_path,
+        *LOSSLESS_ONCE,
+        "--max-frames",
+        "25",
+        *on_assets(shared_data, VIDEO, VIDEO),
+        "--summary-json",
+        str(summary),
+        "--http",
+        f"127.0.0.1:{asked}",
+        *QUIET,
     )
     try:
         code = up.wait(180)
@@ -151,31 +139,16 @@ def test_single_client_stream_offline_at_start(shared_data, tmp_path):
     ffmpeg = needs_tool("ffmpeg")
     stream = f"http://127.0.0.1:{free_port()}/live.ts"
     port = free_port()
-    up = Proc(
-        "up",
-        visionmesh(
-            "up",
-            "--source",
-            stream,
-            "--services",
-            "camera",
-            "--listen",
-            f"tcp/127.0.0.1:{port}",
-            "--quiet",
-            "--camera-args",
-            "--reconnect-max-s 1",
-        ),
-        tmp_path,
-    )
+    listen = f"tcp/127.0.0.1:{port}"
+    flags = ("--services", "camera", "--listen", listen, "--quiet", "--camera-args", "--reconnect-max-s 1")
+    up = start_up(tmp_path, "--source", stream, *flags)
     server = None
     frames = threading.Event()
     try:
         with zenoh.open(client_config(f"tcp/127.0.0.1:{wait_listening(up, port)}")) as session:
             session.declare_subscriber("vm/cam0/frame", lambda _sample: frames.set())
-            deadline = time.monotonic() + 30  # the camera tried once: nothing listens yet
-            while "cannot open stream" not in up.log() and time.monotonic() < deadline:
-                time.sleep(0.1)
-            assert "cannot open stream" in up.log() and up.alive(), up.log()[-3000:]
+            # The camera tried once: nothing listens yet.
+            wait_for(lambda: "cannot open stream" in up.log(), 30, step=0.1, what="a failed open", procs=[up])
             serve = [
                 ffmpeg,
                 "-loglevel",
@@ -206,15 +179,14 @@ def wait_listening(up, port: int, timeout: float = 30.0) -> int:
     """``port`` once up listens there for tools (its session is open, the camera started)."""
     import socket
 
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        assert up.alive(), up.log()[-3000:]
+    def listening() -> int | None:
         try:
             socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
             return port
         except OSError:
-            time.sleep(0.2)
-    raise AssertionError(f"up not listening on {port}: {up.log()[-3000:]}")
+            return None
+
+    return wait_for(listening, timeout, step=0.2, what=f"up to listen on {port}", procs=[up])
 
 
 def _up_settings(argv: list[str]):
