@@ -10,9 +10,9 @@ import urllib.request
 import psutil
 
 from shared.procs import wait_for
-from tests.harness import Proc, free_port, visionmesh
-
-VIDEO = "videos/one-by-one-person-detection.mp4"
+from tests.harness import free_port
+from tests.helpers_up import DEMO_VIDEO as VIDEO
+from tests.helpers_up import QUIET, on_assets, start_up
 
 
 def get_json(url: str):
@@ -59,27 +59,18 @@ def test_kill_each_service_in_turn(shared_data, tmp_path):
     port = free_port()
     base = f"http://127.0.0.1:{port}"
     log = tmp_path / "events.jsonl"
-    up = Proc(
-        "up",
-        visionmesh(
-            "up",
-            "--source",
-            str(shared_data / VIDEO),
-            "--assets",
-            str(shared_data),
-            "--fps",
-            "20",
-            "--camera-args",
-            "--start-frame 150",  # someone in view
-            "--http",
-            f"127.0.0.1:{port}",
-            "--events-log",
-            str(log),
-            "--quiet",
-            "--log-level",
-            "warning",
-        ),
+    up = start_up(
         tmp_path,
+        *on_assets(shared_data),
+        "--fps",
+        "20",
+        "--camera-args",
+        "--start-frame 150",  # someone in view
+        "--http",
+        f"127.0.0.1:{port}",
+        "--events-log",
+        str(log),
+        *QUIET,
     )
     figures = []
     try:
