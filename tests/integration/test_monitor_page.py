@@ -1,13 +1,13 @@
 """The live page in a real headless Chromium: frames update, the stats appear, a screenshot is kept."""
 
-import json
 import re
 import subprocess
-import time
 import urllib.request
 
+from shared.procs import wait_for
 from tests.conftest import needs_tool
-from tests.harness import REPO, Proc, free_port, visionmesh
+from tests.harness import REPO, free_port
+from tests.helpers_up import QUIET, camera_stats, on_assets, start_up
 
 CHROMIUM_FLAGS = [
     "--headless",
@@ -38,34 +38,18 @@ def browse(url: str, profile, *extra: str) -> str:
 
 def test_live_page_shows_updating_frames_and_stats(shared_data, tmp_path):
     port = free_port()
-    up = Proc(
-        "up",
-        visionmesh(
-            "up",
-            "--source",
-            str(shared_data / "videos/one-by-one-person-detection.mp4"),
-            "--assets",
-            str(shared_data),
-            "--http",
-            f"127.0.0.1:{port}",
-            "--quiet",
-            "--log-level",
-            "warning",
-        ),
-        tmp_path,
-    )
+    up = start_up(tmp_path, *on_assets(shared_data), "--http", f"127.0.0.1:{port}", *QUIET)
     url = f"http://127.0.0.1:{port}/"
     try:
-        deadline = time.monotonic() + 90
-        while time.monotonic() < deadline:  # until a frame is drawn and a person is counted
+
+        def drawn_and_counted() -> bool:
             try:
                 urllib.request.urlopen(url + "api/frame/cam0.jpg", timeout=1).read()
-                stats = json.loads(urllib.request.urlopen(url + "api/stats", timeout=1).read())
-                if stats["cameras"]["cam0"]["unique"].get("person"):
-                    break
-            except (OSError, KeyError):
-                pass
-            time.sleep(0.5)
+            except OSError:
+                return False
+            return bool(camera_stats(url.rstrip("/")).get("unique", {}).get("person"))
+
+        wait_for(drawn_and_counted, 90, step=0.5)  # until a frame is drawn and a person is counted
         dom = browse(url, tmp_path / "profile1", "--virtual-time-budget=6000", "--dump-dom")
         shown = [int(n) for n in re.findall(r"frames shown: (\d+)", dom)]
         print(f"frames the page loaded in 6 s of page time: {shown}")
