@@ -43,3 +43,16 @@ def bgr_frame(pixels: np.ndarray, camera_id: str = "cam0", seq: int = 0, stamp_n
         data=memoryview(pixels).cast("B"),
         **fields,
     )
+
+
+def track(track_id: int, box, score: float = 0.9, **fields) -> m.Track:
+    """A tracker's confirmed person track at ``box`` (tracked, 3 hits, 1 s old, standing still);
+    ``fields`` set any other field (``label``, ``hits``, ``position_m``...)."""
+    values = {"class_id": 0, "label": "person", "velocity": [0.0, 0.0], "age_s": 1.0, "hits": 3, "state": "tracked"}
+    return m.Track(track_id=track_id, score=score, box=[float(v) for v in box], **{**values, **fields})
+
+
+def tracks(objects, camera_id: str = "cam0", seq: int = 0, stamp_ns: int = 0, **fields) -> m.Tracks:
+    """A tracker's Tracks of ``objects`` (m.Track), its times zero; ``fields`` set any other field."""
+    header = {"detections_publish_ns": 0, "tracking_ms": 0.0, "publish_ns": 0}
+    return m.Tracks(camera_id=camera_id, seq=seq, stamp_ns=stamp_ns, **{**header, **fields}, tracks=list(objects))

@@ -13,6 +13,7 @@ from services.tracker.motion3d import Motion3D, match_boxes
 from services.tracker.spatial import Spatial
 from shared import messages as m
 from shared.geometry import localize
+from tests import samples
 from tests.depth.scene import CAMERAS, scene
 from tests.samples import detections, person
 
@@ -121,17 +122,7 @@ def test_rendered_scene_two_cameras_count_one_per_person(shared_data, with_depth
                 boxes.astype(np.float32), np.full(len(boxes), 0.9, np.float32), np.zeros(len(boxes), np.int64), stamp
             )
             tracks = [
-                m.Track(
-                    track_id=int(t.track_id),
-                    class_id=0,
-                    label="person",
-                    score=float(t.score),
-                    box=[float(v) for v in t.box],
-                    velocity=[0.0, 0.0],
-                    age_s=0.0,
-                    hits=int(t.hits),
-                    state=t.state,
-                )
+                samples.track(int(t.track_id), t.box, float(t.score), age_s=0.0, hits=int(t.hits), state=t.state)
                 for t in out
             ]
             spatial.on_tracks(msg, tracks, out.removed)

@@ -16,6 +16,7 @@ from services.detector.motion_gate import (
     skipped_detections,
 )
 from shared import messages as m
+from tests import samples
 
 S = 1_000_000_000
 STILL = MotionInfo(0, False)
@@ -110,29 +111,7 @@ def test_book_tracks_and_detections_outlive_a_new_camera_run():
     book.on_motion(motion(0), now)
     book.decide("cam0", header(0, 0), now)
     book.on_motion(motion(1), now)
-    track = m.Track(
-        track_id=1,
-        class_id=0,
-        label="person",
-        score=0.9,
-        box=[1, 1, 5, 5],
-        velocity=[0, 0],
-        age_s=1.0,
-        hits=3,
-        state="tracked",
-    )
-    book.on_tracks(
-        m.Tracks(
-            camera_id="cam0",
-            seq=0,
-            stamp_ns=0,
-            stream="s1",
-            detections_publish_ns=0,
-            tracking_ms=0.1,
-            publish_ns=0,
-            tracks=[track],
-        )
-    )
+    book.on_tracks(samples.tracks([samples.track(1, [1, 1, 5, 5])], stream="s1", tracking_ms=0.1))
     assert book.decide("cam0", header(1, S // 10), now)[0] == "track"
     # A looping file starts a new run: seqs restart, so its Motions are new, but the tracker
     # keeps its tracks (wall-clock stamps) and the keep-alive period goes on.

@@ -16,6 +16,7 @@ import zenoh
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from shared import messages as m
+from tests import samples
 from tests.harness import free_port
 
 websockets = pytest.importorskip("websockets")
@@ -48,30 +49,8 @@ def publish_pipeline(session: zenoh.Session, stop: threading.Event) -> None:
                 )
             )
         )
-        track = m.Track(
-            track_id=7,
-            class_id=0,
-            label="person",
-            score=0.9,
-            box=BOX,
-            velocity=[0.0, 0.0],
-            age_s=1.0,
-            hits=3,
-            state="tracked",
-        )
-        tracks.put(
-            m.encode(
-                m.Tracks(
-                    camera_id="cam0",
-                    seq=seq,
-                    stamp_ns=stamp,
-                    detections_publish_ns=stamp,
-                    tracking_ms=0.1,
-                    publish_ns=stamp,
-                    tracks=[track],
-                )
-            )
-        )
+        times = {"detections_publish_ns": stamp, "tracking_ms": 0.1, "publish_ns": stamp}
+        tracks.put(m.encode(samples.tracks([samples.track(7, BOX)], seq=seq, stamp_ns=stamp, **times)))
         seq += 1
 
 

@@ -86,28 +86,12 @@ class Fuzzer:
             timings = {"preprocess_ms": 1.0, "inference_ms": 2.0, "postprocess_ms": 0.5}
             return samples.detections(objects, cam, seq, stamp, model="fz", instance="fz", publish_ns=stamp, **timings)
         if msg_type is m.Tracks:
-            return m.Tracks(
-                camera_id=cam,
-                seq=seq,
-                stamp_ns=stamp,
-                detections_publish_ns=stamp,
-                tracking_ms=0.3,
-                publish_ns=stamp,
-                tracks=[
-                    m.Track(
-                        track_id=i,
-                        class_id=0,
-                        label="person",
-                        score=0.8,
-                        box=self._box(),
-                        velocity=[1.0, -2.0],
-                        age_s=1.5,
-                        hits=4,
-                        state="tracked",
-                    )
-                    for i in range(r.randint(1, 3))
-                ],
-            )
+            objects = [
+                samples.track(i, self._box(), 0.8, velocity=[1.0, -2.0], age_s=1.5, hits=4)
+                for i in range(r.randint(1, 3))
+            ]
+            times = {"detections_publish_ns": stamp, "tracking_ms": 0.3, "publish_ns": stamp}
+            return samples.tracks(objects, cam, seq, stamp, **times)
         if msg_type is m.TrackEvent:
             return m.TrackEvent(
                 camera_id=cam,

@@ -10,6 +10,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from shared import messages as m
 from shared import rosmsg
+from tests import samples
 from tests.ros2.robot_run import boxes2d
 from tests.samples import detections, person
 
@@ -123,27 +124,7 @@ def test_image_msg_views_the_frame_and_serialises_with_one_copy(bgr):
 def _results():
     bottle = m.Detection(class_id=39, label="bottle", score=0.5, box=[300, 100, 320, 160])
     dets = detections([person([10, 20, 110, 220], 0.9), bottle], seq=4, stamp_ns=STAMP, model="yolox")
-    tracks = m.Tracks(
-        camera_id="cam0",
-        seq=4,
-        stamp_ns=STAMP,
-        detections_publish_ns=0,
-        tracking_ms=0,
-        publish_ns=0,
-        tracks=[
-            m.Track(
-                track_id=7,
-                class_id=0,
-                label="person",
-                score=0.8,
-                box=[10, 20, 110, 220],
-                velocity=[0, 0],
-                age_s=1,
-                hits=3,
-                state="tracked",
-            )
-        ],
-    )
+    tracks = samples.tracks([samples.track(7, [10, 20, 110, 220], 0.8)], seq=4, stamp_ns=STAMP)
     return dets, tracks
 
 

@@ -5,21 +5,11 @@ from __future__ import annotations
 import numpy as np
 
 from services.monitor.annotate import OVERLAY_BAR_PX, annotate, color_for, label_origin
-from shared import messages as m
+from tests import samples
 
 
 def track(track_id, box):
-    return m.Track(
-        track_id=track_id,
-        label="person",
-        class_id=0,
-        score=0.9,
-        box=list(box),
-        velocity=[0.0, 0.0],
-        age_s=1.0,
-        hits=1,
-        state="tracked",
-    )
+    return samples.track(track_id, box, hits=1)
 
 
 def test_label_goes_inside_a_box_that_starts_under_the_bar():

@@ -9,6 +9,7 @@ from scipy.spatial.transform import Rotation
 from services.monitor.annotate import track_label
 from services.monitor.space import TRAIL_POINTS, CameraPose, CameraSpace
 from shared import messages as m
+from tests import samples
 
 
 def info(base_from_optical=(), base="", frame="cam0_optical_frame") -> m.CameraInfo:
@@ -28,19 +29,8 @@ def info(base_from_optical=(), base="", frame="cam0_optical_frame") -> m.CameraI
 
 
 def track(track_id, position, frame="base_link", object_id=-1) -> m.Track:
-    return m.Track(
-        track_id=track_id,
-        label="person",
-        class_id=0,
-        score=0.91,
-        box=[0, 0, 10, 10],
-        velocity=[0.0, 0.0],
-        age_s=1.0,
-        hits=3,
-        state="tracked",
-        position_m=list(position),
-        position_frame=frame,
-        object_id=object_id,
+    return samples.track(
+        track_id, [0, 0, 10, 10], 0.91, position_m=list(position), position_frame=frame, object_id=object_id
     )
 
 
@@ -68,17 +58,7 @@ def test_without_extrinsics_ranges_are_in_the_optical_frame():
 def test_space_keeps_positioned_tracks_short_trails_and_ranges():
     space = CameraSpace()
     assert space.snapshot() == {"pose": None, "tracks_3d": []}
-    unplaced = m.Track(
-        track_id=9,
-        label="cup",
-        class_id=41,
-        score=0.5,
-        box=[0, 0, 5, 5],
-        velocity=[0.0, 0.0],
-        age_s=0.1,
-        hits=1,
-        state="tracked",
-    )
+    unplaced = samples.track(9, [0, 0, 5, 5], 0.5, label="cup", class_id=41, age_s=0.1, hits=1)
     for i in range(TRAIL_POINTS + 5):
         space.on_tracks([track(3, (3.0 + 0.1 * i, 0.0, 0.85), object_id=7), unplaced])
     snap = space.snapshot()
