@@ -56,3 +56,24 @@ def tracks(objects, camera_id: str = "cam0", seq: int = 0, stamp_ns: int = 0, **
     """A tracker's Tracks of ``objects`` (m.Track), its times zero; ``fields`` set any other field."""
     header = {"detections_publish_ns": 0, "tracking_ms": 0.0, "publish_ns": 0}
     return m.Tracks(camera_id=camera_id, seq=seq, stamp_ns=stamp_ns, **{**header, **fields}, tracks=list(objects))
+
+
+def event(kind: str, track_id: int, camera_id: str = "cam0", seq: int = 0, stamp_ns: int = 0, **fields) -> m.TrackEvent:
+    """A tracker's ``kind`` event ("new", "update", "end") of a person track seen once at ``stamp_ns``
+    in frame ``seq``; ``fields`` set any other field (``event_id``, ``thumbnail_jpeg``...)."""
+    values = {
+        "event_id": track_id,
+        "tracker": "t#1",
+        "class_id": 0,
+        "label": "person",
+        "first_seen_ns": stamp_ns,
+        "last_seen_ns": stamp_ns,
+        "frames_seen": 1,
+        "best_score": 0.9,
+        "best_box": [0.0, 0.0, 1.0, 1.0],
+        "best_seq": seq,
+        "publish_ns": stamp_ns,
+    }
+    return m.TrackEvent(
+        camera_id=camera_id, kind=kind, track_id=track_id, seq=seq, stamp_ns=stamp_ns, **{**values, **fields}
+    )

@@ -131,24 +131,7 @@ def test_rendered_scene_two_cameras_count_one_per_person(shared_data, with_depth
                     near = np.linalg.norm(PEOPLE - t.position_m, axis=1).min()
                     assert near < 0.05 and t.position_frame == "base_link" and t.object_id >= 0
             for ev in builders[cam].process(out, cam, seq, stamp):
-                event = m.TrackEvent(
-                    camera_id=cam,
-                    event_id=0,
-                    tracker="t",
-                    kind=ev.kind,
-                    track_id=ev.track_id,
-                    class_id=0,
-                    label="person",
-                    seq=seq,
-                    stamp_ns=stamp,
-                    first_seen_ns=0,
-                    last_seen_ns=0,
-                    frames_seen=0,
-                    best_score=0.9,
-                    best_box=[0, 0, 1, 1],
-                    best_seq=0,
-                    publish_ns=0,
-                )
+                event = samples.event(ev.kind, ev.track_id, cam, seq, stamp, event_id=0, tracker="t")
                 spatial.on_event(event)
                 published.append(event)
     new = [e for e in published if e.kind == "new"]

@@ -13,26 +13,13 @@ from mcap.reader import make_reader
 
 from services.monitor.events_log import EventsLog, RecordingPointer
 from shared import messages as m
+from tests import samples
 
 
 def event(event_id: int, stamp_ns: int) -> m.TrackEvent:
-    return m.TrackEvent(
-        camera_id="cam0",
-        event_id=event_id,
-        tracker="tracker#t1",
-        kind="new",
-        track_id=1,
-        class_id=0,
-        label="person",
-        seq=event_id,
-        stamp_ns=stamp_ns,
-        first_seen_ns=stamp_ns,
-        last_seen_ns=stamp_ns,
-        frames_seen=1,
-        best_score=0.9,
-        best_box=(1.0, 2.0, 3.0, 4.0),
-        best_seq=event_id,
-        publish_ns=stamp_ns,
+    box = (1.0, 2.0, 3.0, 4.0)
+    return samples.event(
+        "new", 1, seq=event_id, stamp_ns=stamp_ns, event_id=event_id, tracker="tracker#t1", best_box=box
     )
 
 

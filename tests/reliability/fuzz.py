@@ -93,23 +93,16 @@ class Fuzzer:
             times = {"detections_publish_ns": stamp, "tracking_ms": 0.3, "publish_ns": stamp}
             return samples.tracks(objects, cam, seq, stamp, **times)
         if msg_type is m.TrackEvent:
-            return m.TrackEvent(
-                camera_id=cam,
+            return samples.event(
+                "new",
+                3,
+                cam,
+                seq,
+                stamp,
                 event_id=seq,
                 tracker="fz#1",
-                kind="new",
-                track_id=3,
-                class_id=0,
-                label="person",
-                seq=seq,
-                stamp_ns=stamp,
-                first_seen_ns=stamp,
-                last_seen_ns=stamp,
                 frames_seen=3,
-                best_score=0.9,
                 best_box=self._box(),
-                best_seq=seq,
-                publish_ns=stamp,
             )
         if msg_type is m.Credit:
             return m.Credit(

@@ -149,26 +149,8 @@ def detections(camera: str, seq: int, boxes: int = 1, stamp: int | None = None, 
 
 
 def event(camera: str, track_id: int, label: str = "person", thumbnail: bytes = b"") -> m.TrackEvent:
-    now = time.time_ns()
-    return m.TrackEvent(
-        camera_id=camera,
-        event_id=track_id,
-        tracker="evil#1",
-        kind="new",
-        track_id=track_id,
-        class_id=0,
-        label=label,
-        seq=1,
-        stamp_ns=now,
-        first_seen_ns=now,
-        last_seen_ns=now,
-        frames_seen=1,
-        best_score=0.5,
-        best_box=[0, 0, 1, 1],
-        best_seq=1,
-        publish_ns=now,
-        thumbnail_jpeg=thumbnail,
-    )
+    fields = {"tracker": "evil#1", "label": label, "best_score": 0.5, "thumbnail_jpeg": thumbnail}
+    return samples.event("new", track_id, camera, 1, time.time_ns(), **fields)
 
 
 def raw_payload(msg: m.Message, **fields) -> bytes:

@@ -15,6 +15,7 @@ from services.monitor.limits import (
 )
 from services.monitor.stats import CameraStats, Services
 from shared import messages as m
+from tests import samples
 
 
 def test_registry_refuses_beyond_the_cap_and_forgets_the_silent():
@@ -42,25 +43,7 @@ def test_label_cap_maps_the_excess_to_other():
 
 
 def _event(thumbnail: bytes, track_id: int = 1) -> m.TrackEvent:
-    return m.TrackEvent(
-        camera_id="c",
-        event_id=track_id,
-        tracker="t#1",
-        kind="new",
-        track_id=track_id,
-        class_id=0,
-        label="person",
-        seq=0,
-        stamp_ns=0,
-        first_seen_ns=0,
-        last_seen_ns=0,
-        frames_seen=1,
-        best_score=0.5,
-        best_box=[0, 0, 1, 1],
-        best_seq=0,
-        publish_ns=0,
-        thumbnail_jpeg=thumbnail,
-    )
+    return samples.event("new", track_id, "c", best_score=0.5, thumbnail_jpeg=thumbnail)
 
 
 def test_event_ring_bounds_count_and_thumbnail_bytes():
