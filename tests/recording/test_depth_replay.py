@@ -21,6 +21,7 @@ from services.camera.synthetic_rgbd import Scene
 from shared import messages as m
 from shared import rosmsg
 from shared.settings import UsageError
+from tests import samples
 from tests.depth.scene import INTRINSICS, scene, write_scene_json
 
 FRAMES = 8
@@ -277,15 +278,7 @@ def test_a_lossless_recording_pairs_each_consumers_frames_with_the_cameras_depth
                 "vm/cam0/depth",
             ),
             (
-                m.Frame(
-                    camera_id="cam0",
-                    seq=seq,
-                    stamp_ns=stamp,
-                    width=8,
-                    height=6,
-                    encoding="bgr8",
-                    data=memoryview(np.zeros(6 * 8 * 3, np.uint8)),
-                ),
+                samples.bgr_frame(np.zeros((6, 8, 3), np.uint8), seq=seq, stamp_ns=stamp),
                 f"vm/cam0/frame/detector-{seq % 2}",
             ),
         ):

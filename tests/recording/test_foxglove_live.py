@@ -36,19 +36,7 @@ def publish_pipeline(session: zenoh.Session, stop: threading.Event) -> None:
     seq = 0
     while not stop.wait(0.1):
         stamp = time.time_ns()
-        frames.put(
-            m.encode(
-                m.Frame(
-                    camera_id="cam0",
-                    seq=seq,
-                    stamp_ns=stamp,
-                    width=320,
-                    height=240,
-                    encoding="bgr8",
-                    data=memoryview(img).cast("B"),
-                )
-            )
-        )
+        frames.put(m.encode(samples.bgr_frame(img, seq=seq, stamp_ns=stamp)))
         times = {"detections_publish_ns": stamp, "tracking_ms": 0.1, "publish_ns": stamp}
         tracks.put(m.encode(samples.tracks([samples.track(7, BOX)], seq=seq, stamp_ns=stamp, **times)))
         seq += 1

@@ -14,7 +14,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from shared import messages as m
 from shared.procs import wait_for
 from tests.ros2.stand_in import DET_DDS, DET_HASH, VISION_MSGS
-from tests.samples import detections, person
+from tests.samples import bgr_frame, detections, person
 
 TS = get_typestore(Stores.ROS2_HUMBLE)
 TS.register({k: v for name, text in VISION_MSGS.items() for k, v in get_types_from_msg(text, name).items()})
@@ -105,15 +105,7 @@ def test_images_only_while_subscribed_raw_and_compressed(mesh):
     mesh.wait_ready("bridge", "ros2", proc=bridge)
     yy, xx = np.mgrid[0:48, 0:64]
     pixels = np.dstack([xx * 4, yy * 5, (xx + yy) * 2]).astype(np.uint8)  # smooth: JPEG keeps it close
-    frame = m.Frame(
-        camera_id="cam0",
-        seq=1,
-        stamp_ns=1_700_000_000_123_456_789,
-        width=64,
-        height=48,
-        encoding="bgr8",
-        data=memoryview(pixels).cast("B"),
-    )
+    frame = bgr_frame(pixels, seq=1, stamp_ns=1_700_000_000_123_456_789)
     frames = mesh.session.declare_publisher("vm/cam0/frame", encoding=m.Frame.wire_encoding())
     frames.put(m.encode(frame))
     # The bridge's answer comes after the router has told our session of every subscriber it knows
