@@ -77,3 +77,9 @@ def event(kind: str, track_id: int, camera_id: str = "cam0", seq: int = 0, stamp
     return m.TrackEvent(
         camera_id=camera_id, kind=kind, track_id=track_id, seq=seq, stamp_ns=stamp_ns, **{**values, **fields}
     )
+
+
+def status(service: str, instance: str, state: str = "ready", stamp_ns: int = 0, **fields) -> m.Status:
+    """A service's Status (host "h", pid 1, started at 0); ``fields`` set any other field."""
+    values = {"host": "h", "pid": 1, "started_ns": 0}
+    return m.Status(service=service, instance=instance, state=state, stamp_ns=stamp_ns, **{**values, **fields})

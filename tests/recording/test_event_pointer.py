@@ -24,7 +24,7 @@ def event(event_id: int, stamp_ns: int) -> m.TrackEvent:
 
 
 def status(state: str, info: dict) -> m.Status:
-    return m.Status(service="tool", instance="rec", host="h", pid=1, state=state, started_ns=0, stamp_ns=0, info=info)
+    return samples.status("tool", "rec", state, info=info)
 
 
 def test_pointer_uses_the_event_stamp_within_the_recording_else_its_arrival(tmp_path):

@@ -147,14 +147,13 @@ class Fuzzer:
                 moving_fraction=r.uniform(0, 1),
             )
         if msg_type is m.Status:
-            return m.Status(
-                service="camera",
-                instance="fz",
+            return samples.status(
+                "camera",
+                "fz",
+                "ready",
+                stamp,
                 host="fz",
-                pid=1,
-                state="ready",
                 started_ns=stamp,
-                stamp_ns=stamp,
                 counters={"frames": seq},
                 gauges={"fps": 10.0},
                 info={"camera_id": cam},

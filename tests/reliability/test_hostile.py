@@ -294,15 +294,7 @@ def test_label_and_instance_spam(pipeline, attack):
         pipeline.send("vm/cam0/events", event("cam0", 30_000 + i, label=f"spam{i}"))
         pipeline.send(
             f"vm/svc/detector/spam{i}/status",
-            m.Status(
-                service="detector",
-                instance=f"spam{i}",
-                host="h",
-                pid=1,
-                state="ready",
-                started_ns=1,
-                stamp_ns=time.time_ns(),
-            ),
+            samples.status("detector", f"spam{i}", "ready", time.time_ns(), started_ns=1),
         )
     counted(pipeline, attack, "monitor", "labels_capped", 1, 30)
     counted(pipeline, attack, "monitor", "services_refused", 1, 30)

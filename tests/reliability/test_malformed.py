@@ -316,18 +316,7 @@ def test_tracker(mesh):
     for info in ({"last_seq": "abc"}, {"last_seq": ""}, {"camera_id": "cam0", "last_seq": "1e3"}):
         flood.publish(
             status_key,
-            msg_case(
-                m.Status(
-                    service="camera",
-                    instance="fz",
-                    host="fz",
-                    pid=1,
-                    state="end_of_stream",
-                    started_ns=stamp,
-                    stamp_ns=stamp,
-                    info=info,
-                )
-            ),
+            msg_case(samples.status("camera", "fz", "end_of_stream", stamp, host="fz", started_ns=stamp, info=info)),
         )
     # Same session, same priority: the tracker's one inbox has the statuses before this detection.
     flood.publish("vm/cam0/detections", msg_case(detections(1012, 124, stamp + 12 * 10**8)))

@@ -4,22 +4,13 @@ from __future__ import annotations
 
 from services.monitor.health import problems
 from services.monitor.stats import Services
-from shared import messages as m
+from tests import samples
 
 S = 1_000_000_000
 
 
 def status(service, instance, stamp_ns, state="ready", info=None):
-    return m.Status(
-        service=service,
-        instance=instance,
-        host="h",
-        pid=1,
-        state=state,
-        started_ns=0,
-        stamp_ns=stamp_ns,
-        info=info or {},
-    )
+    return samples.status(service, instance, state, stamp_ns, info=info or {})
 
 
 def test_down_stalled_error_and_finished():
@@ -51,16 +42,8 @@ def test_skipped_frames_per_camera_are_a_counter_copied_from_status():
     from services.monitor.metrics import Metrics
 
     metrics = Metrics()
-    st = m.Status(
-        service="detector",
-        instance="detector-0",
-        host="elsewhere",
-        pid=1,
-        state="ready",
-        started_ns=0,
-        stamp_ns=1,
-        counters={"frames_skipped.cam0": 7, "frames_skipped.cam1": 2},
-    )
+    skipped = {"frames_skipped.cam0": 7, "frames_skipped.cam1": 2}
+    st = samples.status("detector", "detector-0", "ready", 1, host="elsewhere", counters=skipped)
     metrics.service_status(st)
     families = {f.name: f for f in text_string_to_metric_families(metrics.exposition().decode())}
     skipped = {s.labels["camera"]: s.value for s in families["visionmesh_frames_skipped"].samples}
