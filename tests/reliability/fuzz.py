@@ -15,6 +15,7 @@ import random
 from dataclasses import dataclass
 
 import msgspec
+import numpy as np
 
 from shared import messages as m
 from tests import samples
@@ -71,16 +72,8 @@ class Fuzzer:
         seq, stamp = self.seq, 1_700_000_000_000_000_000 + self.seq * 33_000_000
         if msg_type is m.Frame:
             w, h = r.randint(1, 16), r.randint(1, 12)
-            return m.Frame(
-                camera_id=cam,
-                seq=seq,
-                stamp_ns=stamp,
-                width=w,
-                height=h,
-                encoding="bgr8",
-                data=memoryview(r.randbytes(w * h * 3)),
-                stream="fz",
-            )
+            pixels = np.frombuffer(r.randbytes(w * h * 3), np.uint8).reshape(h, w, 3)
+            return samples.bgr_frame(pixels, cam, seq, stamp, stream="fz")
         if msg_type is m.Detections:
             objects = [self._detection() for _ in range(r.randint(1, 4))]
             timings = {"preprocess_ms": 1.0, "inference_ms": 2.0, "postprocess_ms": 0.5}
