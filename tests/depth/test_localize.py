@@ -4,15 +4,13 @@ detections without 3D, counted by its reason."""
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 import zenoh
 
 from services.detector.localize import DepthLocalizer
 from shared import messages as m
-from shared.procs import free_port
+from shared.procs import free_port, wait_for
 from shared.service import Service
 from shared.settings import CommonSettings, UsageError
 from shared.zsession import closed_config
@@ -70,10 +68,7 @@ def _detections(camera: str, stamp: int, boxes) -> m.Detections:
 
 
 def _wait(condition, timeout=5.0):
-    deadline = time.monotonic() + timeout
-    while not condition():
-        assert time.monotonic() < deadline, "timed out"
-        time.sleep(0.01)
+    wait_for(condition, timeout, step=0.01, what="the localizer to take it in")
 
 
 @pytest.mark.parametrize("extrinsics_from", ["camera_info", "detector"])

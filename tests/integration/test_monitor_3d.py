@@ -11,9 +11,10 @@ import re
 
 import numpy as np
 
+from shared.procs import wait_for
 from tests.depth.scene import CAMERAS, PEOPLE_BASE, camera_rotation, write_scene_json
 from tests.harness import free_port
-from tests.integration.test_monitor_http import get, wait_for
+from tests.integration.test_monitor_http import get
 from tests.integration.test_monitor_page import ARTIFACTS, browse, chromium
 
 PEOPLE = 2  # the two crops the model scores above the tracker's new-track threshold
@@ -57,7 +58,8 @@ def test_stats_and_top_down_plot_show_cameras_and_tracks(mesh, shared_data, yolo
         )
     mesh.start("detector", "detector", "--model", str(yolox_model), "--classes", "person", "--flow", "lossless")
     mesh.start("tracker", "tracker", "--no-thumbnails", "--flow", "lossless")
-    cams = wait_for(lambda: _settled(_stats(url)), timeout=60, what="both cameras' poses and every person located")
+    located = "both cameras' poses and every person located"
+    cams = wait_for(lambda: _settled(_stats(url)), 60, step=0.2, what=located)
 
     by_person: dict[int, set] = {}
     measured: dict[int, list] = {}  # object id -> its positions, one per camera

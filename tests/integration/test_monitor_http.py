@@ -6,12 +6,12 @@ from __future__ import annotations
 import json
 import re
 import socket
-import time
 import urllib.error
 import urllib.request
 
 from prometheus_client.parser import text_string_to_metric_families
 
+from shared.procs import wait_for
 from tests.harness import REPO, free_port
 
 
@@ -21,16 +21,6 @@ def get(url: str) -> tuple[int, bytes]:
             return response.status, response.read()
     except urllib.error.HTTPError as exc:
         return exc.code, exc.read()
-
-
-def wait_for(check, timeout: float = 30.0, what: str = ""):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = check()
-        if value:
-            return value
-        time.sleep(0.2)
-    raise AssertionError(f"not within {timeout} s: {what}")
 
 
 def test_healthz_metrics_and_a_taken_port(mesh, shared_data):
@@ -46,17 +36,21 @@ def test_healthz_metrics_and_a_taken_port(mesh, shared_data):
             mesh.wait_ready(service, instance)
         line = wait_for(
             lambda: re.search(r"live page at (http://127\.0\.0\.1:(\d+)/)", monitor.log()),
+            30,
+            step=0.2,
             what="the page URL in the monitor's output",
         )
         url, port = line.group(1), int(line.group(2))
         assert port != asked and f"port {asked} is taken" in monitor.log()
-        wait_for(lambda: get(url + "healthz")[0] == 200, what="healthy")
+        wait_for(lambda: get(url + "healthz")[0] == 200, 30, step=0.2, what="healthy")
         families = wait_for(
             lambda: (
                 {f.name: f for f in text_string_to_metric_families(get(url + "metrics")[1].decode())}
                 if b'process_cpu_seconds_total{instance="detector-0"' in get(url + "metrics")[1]
                 else None
             ),
+            30,
+            step=0.2,
             what="process metrics",
         )
         body = get(url + "metrics")[1].decode()
@@ -69,7 +63,7 @@ def test_healthz_metrics_and_a_taken_port(mesh, shared_data):
         rss = {s.labels["instance"]: s.value for s in memory.samples}
         assert cpu["detector-0"] > 0 and min(rss.values()) > 10e6, rss  # Python with numpy and cv2
         detector.stop()
-        _status, reply = wait_for(lambda: (r := get(url + "healthz"))[0] == 503 and r, what="503")
+        _status, reply = wait_for(lambda: (r := get(url + "healthz"))[0] == 503 and r, 30, step=0.2, what="503")
         assert json.loads(reply)["reasons"] == [json.loads(reply)["reasons"][0]]
         assert json.loads(reply)["reasons"][0].startswith("detector is down (detector-0 left")
         assert camera.alive()
