@@ -24,7 +24,7 @@ import numpy as np
 
 from shared.settings import UsageError
 
-from .byte_tracker import ByteTracker, TrackerConfig
+from .byte_tracker import ByteTracker, TrackerConfig, warm
 from .mot_eval import (
     DISTRACTORS,
     EvalResult,
@@ -239,7 +239,9 @@ def track_sequence(
     dets: dict[int, FrameDetections], fps: float, frames: Sequence[int], config: TrackerConfig | None = None
 ) -> SequenceRun:
     """Run a fresh tracker over ``frames`` with stamp_ns = frame / fps (true time stamps,
-    whatever frames are skipped)."""
+    whatever frames are skipped). The update rate it reports leaves out the one-off load of
+    the compiled update step (``warm``)."""
+    warm()
     tracker, chunks, spent = ByteTracker(config or TrackerConfig()), [], 0.0
     clock = time.perf_counter
     for f in frames:
