@@ -41,13 +41,14 @@ _END = None
 
 def _open(threads: int | None):
     from services.detector.model import load_model
-    from services.tracker.byte_tracker import ByteTracker, TrackerConfig
+    from services.tracker.byte_tracker import ByteTracker, TrackerConfig, warm
     from services.tracker.events import EventBuilder
     from shared import assets
 
-    # What the detector service does: the same model and settings, the same warm-up.
+    # What the detector and tracker services do: the same model and settings, the same warm-up.
     detector = load_model(assets.resolve("yolox_nano", str(assets_dir())), threads=threads)
     detector.warmup(2)
+    warm()
     return detector, ByteTracker(TrackerConfig()), EventBuilder("cam0")
 
 
