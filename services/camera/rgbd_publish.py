@@ -21,6 +21,7 @@ import numpy as np
 from services.camera.rgbd_sources import intrinsics_from
 from shared import messages as m
 from shared.geometry import Intrinsics, StaticTransform
+from shared.service import about_frame
 from shared.settings import UsageError
 
 INFO_PERIOD_S = 1.0
@@ -115,12 +116,7 @@ class RGBDPublisher:
                 self.svc.keys.depth(self.camera_id), m.DepthFrame, lossless=self.lossless
             )
         msg = m.DepthFrame(
-            camera_id=self.camera_id,
-            seq=frame.seq,
-            stamp_ns=frame.stamp_ns,
-            stream=frame.stream,
-            width=frame.width,
-            height=frame.height,
+            **about_frame(frame),  # the depth image is resized to its frame's size above
             encoding=encoding,
             data=memoryview(depth).cast("B"),
             publish_ns=time.time_ns(),
