@@ -132,6 +132,9 @@ class TrackPublishing:
                 self._pub(camera_id, "events").put(m.encode(msg))
             self.svc.counters["events_published"] += 1
             self.svc.counters[f"events_{ev.kind}"] += 1
+            if ev.kind == "new":  # the unique counts in Status keep up with the events (the monitor shows both)
+                self._update_stats()
+                self.svc.publish_status()
 
     def _flush(self, camera_id: str, state: CameraState) -> None:
         if state.flushed:
