@@ -39,7 +39,9 @@ RUN pip install --no-deps . && rm -rf build *.egg-info
 
 # The tracker's update step is compiled by numba. Compile it here, into a cache the service
 # user owns, so that no container spends its first seconds (tens, on a small machine) on it.
-ENV NUMBA_CACHE_DIR=/opt/numba-cache
+# NUMBA_CPU_NAME=generic: code for any x86-64 (or arm64) CPU, so that the cache built here is
+# valid on the host that runs the image, whatever its CPU model.
+ENV NUMBA_CACHE_DIR=/opt/numba-cache NUMBA_CPU_NAME=generic
 RUN mkdir -p /opt/numba-cache && cd / && python -c "from services.tracker.byte_tracker import warm; warm()" \
     && chown -R 10001:10001 /opt/numba-cache
 

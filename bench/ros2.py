@@ -134,7 +134,7 @@ def _latency(setup: Setup, via: str, count: int, rate: float) -> float:
     pub = setup.session.declare_publisher(key_in, encoding=zenoh.Encoding(m.Detections.wire_encoding()), express=True)
     try:
         # Routes and matching settle first: one message at a time until one comes back.
-        wait_for(lambda: pub.put(m.encode(_detections(0))) or lat, 10, 0.05)
+        wait_for(lambda: pub.put(m.encode(_detections(0))) or lat, 10, 0.05, what="a first message through the bridge")
         lat.clear()
         for seq in range(1, count + 1):
             pub.put(m.encode(_detections(seq)))
@@ -157,7 +157,7 @@ def _cpu_percent(setup: Setup, via: str, seconds: float, fps: float = 30.0) -> f
     pub = setup.session.declare_publisher(key_in, encoding=zenoh.Encoding(m.Frame.wire_encoding()))
     try:
         # The bridge subscribes to frames once matched: one at a time until one comes through.
-        wait_for(lambda: pub.put(m.encode(_frame(0, pixels))) or got, 10, 0.1)
+        wait_for(lambda: pub.put(m.encode(_frame(0, pixels))) or got, 10, 0.1, what="a first frame through the bridge")
         cpu0, t0, n0 = _cpu_s(proc.pid), time.monotonic(), len(got)
         next_t = t0
         seq = 0

@@ -274,13 +274,16 @@ def add_arguments(parser) -> None:
 
 def up_settings(args) -> UpSettings:
     """UpSettings from ``args``, the environment and the settings file; a deprecated ``mode``
-    (``--mode``, ``VISIONMESH_MODE``, a ``mode`` key) is the flow where the flow is left at live,
-    with a one-line note on stderr."""
+    (``--mode``, ``VISIONMESH_MODE``, a ``mode`` key) is the flow where no flow is given (on
+    the command line or as ``VISIONMESH_FLOW``) and the file leaves it at live, with a
+    one-line note on stderr."""
     s = load(UpSettings, "up", args, check_file=False)  # the file is checked with the rest
     if s.mode is None:
         return s
     print("visionmesh up: --mode is deprecated, use --flow", file=sys.stderr, flush=True)
-    return msgspec.structs.replace(s, flow=s.mode if s.flow == "live" else s.flow, mode=None)
+    # A flow given as such wins, --flow live included (argparse leaves an absent flag None).
+    named = getattr(args, "flow", None) is not None or f"{ENV_PREFIX}FLOW" in os.environ
+    return msgspec.structs.replace(s, flow=s.flow if named or s.flow != "live" else s.mode, mode=None)
 
 
 class StopFlag:

@@ -188,6 +188,13 @@ class ManagedProcess:
 
 
 def stop_all(procs: list[ManagedProcess], timeout: float = 5.0) -> None:
-    """Stop each of ``procs`` by its PID, the last started first."""
+    """Stop each of ``procs`` by its PID, the last started first; one that fails to stop does
+    not keep the others running (its error is raised after)."""
+    failed = None
     for proc in reversed(procs):
-        proc.stop(timeout)
+        try:
+            proc.stop(timeout)
+        except Exception as exc:  # noqa: BLE001  the rest must still be stopped
+            failed = failed or exc
+    if failed is not None:
+        raise failed

@@ -30,9 +30,14 @@ class Mesh:
         self.port = free_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
         self.procs: list[Proc] = []
+        self.session = None
         self.router = self.start("router", "router", "-l", self.endpoint, connect=False)
-        self.session = wait_for(self._open_session, 20, 0.2, procs=[self.router], what="a session with the router")
-        self.wait_ready("router", "*")
+        try:
+            self.session = wait_for(self._open_session, 20, 0.2, procs=[self.router], what="a session with the router")
+            self.wait_ready("router", "*")
+        except BaseException:  # nothing of a failed start is left running
+            self.close()
+            raise
 
     def _open_session(self) -> zenoh.Session | None:
         try:

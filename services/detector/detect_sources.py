@@ -16,7 +16,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-IMAGE_EXTS = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp", ".pgm", ".ppm", ".pnm"}
+from services.camera.sources import IMAGE_SUFFIXES  # one set of image formats for both
+
 VIDEO_EXTS = {".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg", ".wmv"}
 MULTI_FRAME_EXTS = {".gif", ".png", ".apng", ".webp", ".tif", ".tiff"}
 """Image formats that may hold several frames (animated GIF/PNG/WebP, multi-page TIFF): read
@@ -69,7 +70,7 @@ def _file_item(p: Path) -> Item | None:
     ext = p.suffix.lower()
     if ext in VIDEO_EXTS or (ext in MULTI_FRAME_EXTS and image_count(p) > 1):
         return Item(str(p), "video")
-    return Item(str(p), "image") if ext in IMAGE_EXTS else None
+    return Item(str(p), "image") if ext in IMAGE_SUFFIXES else None
 
 
 def expand(sources: list[str]) -> list[Item]:
@@ -80,7 +81,7 @@ def expand(sources: list[str]) -> list[Item]:
         if s.isdigit() or s.startswith("/dev/video"):
             items.append(Item(s, "stream"))
         elif s.startswith(STREAM_SCHEMES):
-            is_image = Path(s.split("?", 1)[0]).suffix.lower() in IMAGE_EXTS
+            is_image = Path(s.split("?", 1)[0]).suffix.lower() in IMAGE_SUFFIXES
             items.append(Item(s, "image_url" if is_image else "stream"))
         elif is_recording(s):  # FILE.mcap[#TOPIC] or a ros2 bag folder: read as a video
             items.append(Item(s, "video"))

@@ -49,10 +49,9 @@ import numpy as np
 
 from . import byte_update as bu
 from .config import TrackerConfig
-from .matching import assign, iou_matrix
 from .protocol import Track, TrackerOutput, check_state, pack_array, unpack_array
 
-__all__ = ["ByteTracker", "Track", "TrackerConfig", "TrackerOutput", "assign", "iou_matrix", "warm"]
+__all__ = ["ByteTracker", "Track", "TrackerConfig", "TrackerOutput", "warm"]
 
 _STATE_NAMES = np.array(["tentative", "tracked", "lost"])
 _STATE_VERSION = 1

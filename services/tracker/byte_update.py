@@ -13,6 +13,7 @@ returns new arrays where rows were added or dropped and changes the others in pl
 from __future__ import annotations
 
 import hashlib
+import os
 from pathlib import Path
 
 import numpy as np
@@ -63,9 +64,12 @@ def _drop_cache_if_callees_changed() -> None:
             return
     except OSError:
         pass
+    # numba's own folder for it: beside the code, or NUMBA_CACHE_DIR mirroring the code's path
+    folders = [cache] + ([Path(os.environ["NUMBA_CACHE_DIR"])] if os.environ.get("NUMBA_CACHE_DIR") else [])
     try:
-        for f in cache.glob("byte_update.*.nb[ic]"):
-            f.unlink()
+        for folder in folders:
+            for f in folder.rglob("byte_update.*.nb[ic]"):
+                f.unlink()
         cache.mkdir(exist_ok=True)
         marker.write_text(digest)
     except OSError:  # a read-only install: its cache was built from the files it ships

@@ -16,7 +16,7 @@ Noise is stated per second, so the filter behaves the same at any frame rate:
 
 The ``*_rows`` kernels are compiled (numba) and take the noise as ``NoiseModel.vector()``;
 the tracker's update step calls them directly. ``initiate``, ``predict`` and ``update``
-are the same kernels for callers that hold a ``NoiseModel``.
+take a ``NoiseModel`` instead, for the tests that check the kernels against the 8x8 filter.
 """
 
 from __future__ import annotations

@@ -1,8 +1,8 @@
 """Box geometry and assignment for the tracker: compiled (numba) kernels, no state.
 
 The tracker's update step runs as one compiled call (byte_update.py), so the overlaps and
-the optimal assignment it uses are compiled too; ``iou_matrix`` and ``assign`` are the same
-kernels for other callers.
+the optimal assignment it uses are compiled too. ``iou_matrix`` takes any boxes (and makes a
+missing pad zeros) for the tests that check these kernels against plain references.
 """
 
 from __future__ import annotations
@@ -88,6 +88,8 @@ def linear_assignment(cost: np.ndarray) -> np.ndarray:
                     path[j], shortest[j] = i, reduced
                 if shortest[j] < lowest or (shortest[j] == lowest and row4col[j] < 0):
                     lowest, best = shortest[j], it
+            if best < 0:  # only NaN left: no assignment is defined (scipy raises too)
+                raise ValueError("linear_assignment: the cost matrix has no finite entry left")
             low = lowest
             j = remaining[best]
             if row4col[j] < 0:

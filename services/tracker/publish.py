@@ -84,55 +84,59 @@ class TrackPublishing:
         what follows it (event ids stay in order) until one exists or its wait is over."""
         now = time.monotonic()
         state.held.extend((now + THUMBNAIL_WAIT_S, ev) for ev in events)
-        while state.held:
-            deadline, ev = state.held[0]
-            if deadline == 0.0:  # restored from a checkpoint: wait from now
-                deadline = now + THUMBNAIL_WAIT_S
-                state.held[0] = (deadline, ev)
-            if (
-                not final
-                and self.s.thumbnails
-                and ev.kind == "new"
-                and ev.track_id not in state.thumbs
-                and now < deadline
-            ):
-                return
-            state.held.popleft()
-            thumb = state.thumbs.get(ev.track_id, (0.0, b""))[1]
-            if not thumb and self.s.thumbnails:
-                self.svc.counters["events_without_thumbnail"] += 1
-            if ev.kind == "end":
-                state.thumbs.pop(ev.track_id, None)
-            msg = m.TrackEvent(
-                camera_id=camera_id,
-                event_id=self.event_id,
-                tracker=self.run_id,
-                kind=ev.kind,
-                track_id=ev.track_id,
-                class_id=ev.class_id,
-                label=ev.label,
-                seq=ev.seq,
-                stamp_ns=ev.stamp_ns,
-                first_seen_ns=ev.first_seen_ns,
-                last_seen_ns=ev.last_seen_ns,
-                frames_seen=ev.frames_seen,
-                best_score=float(ev.best_score),
-                best_box=[float(v) for v in ev.best_box],
-                best_seq=ev.best_seq,
-                publish_ns=time.time_ns(),
-                thumbnail_jpeg=thumb,
-            )
-            self.spatial.on_event(msg)
-            self.event_id += 1
-            self.dirty = True
-            with self.history_lock:
-                self.history.append(msg)
-            self.durability.journal(msg)
-            with self.svc.guard("publish"):
-                self._pub(camera_id, "events").put(m.encode(msg))
-            self.svc.counters["events_published"] += 1
-            self.svc.counters[f"events_{ev.kind}"] += 1
-            if ev.kind == "new":  # the unique counts in Status keep up with the events (the monitor shows both)
+        counted = False
+        try:
+            while state.held:
+                deadline, ev = state.held[0]
+                if deadline == 0.0:  # restored from a checkpoint: wait from now
+                    deadline = now + THUMBNAIL_WAIT_S
+                    state.held[0] = (deadline, ev)
+                if (
+                    not final
+                    and self.s.thumbnails
+                    and ev.kind == "new"
+                    and ev.track_id not in state.thumbs
+                    and now < deadline
+                ):
+                    return
+                state.held.popleft()
+                thumb = state.thumbs.get(ev.track_id, (0.0, b""))[1]
+                if not thumb and self.s.thumbnails:
+                    self.svc.counters["events_without_thumbnail"] += 1
+                if ev.kind == "end":
+                    state.thumbs.pop(ev.track_id, None)
+                msg = m.TrackEvent(
+                    camera_id=camera_id,
+                    event_id=self.event_id,
+                    tracker=self.run_id,
+                    kind=ev.kind,
+                    track_id=ev.track_id,
+                    class_id=ev.class_id,
+                    label=ev.label,
+                    seq=ev.seq,
+                    stamp_ns=ev.stamp_ns,
+                    first_seen_ns=ev.first_seen_ns,
+                    last_seen_ns=ev.last_seen_ns,
+                    frames_seen=ev.frames_seen,
+                    best_score=float(ev.best_score),
+                    best_box=[float(v) for v in ev.best_box],
+                    best_seq=ev.best_seq,
+                    publish_ns=time.time_ns(),
+                    thumbnail_jpeg=thumb,
+                )
+                self.spatial.on_event(msg)
+                self.event_id += 1
+                self.dirty = True
+                with self.history_lock:
+                    self.history.append(msg)
+                self.durability.journal(msg)
+                with self.svc.guard("publish"):
+                    self._pub(camera_id, "events").put(m.encode(msg))
+                self.svc.counters["events_published"] += 1
+                self.svc.counters[f"events_{ev.kind}"] += 1
+                counted = counted or ev.kind == "new"
+        finally:
+            if counted:  # the unique counts in Status keep up with the events (the monitor shows both)
                 self._update_stats()
                 self.svc.publish_status()
 

@@ -94,7 +94,7 @@ def test_killing_a_replica_hands_its_frames_to_the_other(mesh, shared_data):
     sub, inbox = collect_detections(mesh.session)
     cam = start_camera(mesh, shared_data, 240)
     seen = []
-    wait_for(lambda: len(gather(inbox, seen)) >= 80, 60, step=0.02)
+    wait_for(lambda: len(gather(inbox, seen)) >= 80, 60, 0.02, what="80 detections before the kill")
     a.kill9()
     killed_at = time.monotonic()
     seen = finish(cam, sub, inbox, 240, seen)

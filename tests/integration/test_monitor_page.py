@@ -49,7 +49,7 @@ def test_live_page_shows_updating_frames_and_stats(shared_data, tmp_path):
                 return False
             return bool(camera_stats(url.rstrip("/")).get("unique", {}).get("person"))
 
-        wait_for(drawn_and_counted, 90, step=0.5)  # until a frame is drawn and a person is counted
+        wait_for(drawn_and_counted, 90, 0.5, what="a frame drawn and a person counted")
         dom = browse(url, tmp_path / "profile1", "--virtual-time-budget=6000", "--dump-dom")
         shown = [int(n) for n in re.findall(r"frames shown: (\d+)", dom)]
         print(f"frames the page loaded in 6 s of page time: {shown}")

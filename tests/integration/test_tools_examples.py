@@ -30,7 +30,7 @@ def pipeline(tmp_path_factory, shared_data):
         mesh.start("monitor", "monitor", "--http", "")
         for service, instance in [("camera", "cam0"), ("detector", "detector-0"), ("tracker", "*"), ("monitor", "*")]:
             mesh.wait_ready(service, instance)
-        wait_for(lambda: mesh.stats("tracker", "*").counters.get("events_new", 0) >= 1, 60, step=0.5)
+        wait_for(lambda: mesh.stats("tracker", "*").counters.get("events_new", 0) >= 1, 60, 0.5, what="a first event")
         yield mesh
     finally:
         mesh.close()

@@ -214,6 +214,7 @@ def test_deprecated_mode_is_the_flow_for_one_release(tmp_path, capsys, monkeypat
         assert tracker.argv[tracker.argv.index("--flow") + 1] == "lossless"
     assert (_up_settings(["--flow", "lossless"]).flow, capsys.readouterr().err) == ("lossless", "")
     assert _up_settings(["--flow", "lossless", "--mode", "live"]).flow == "lossless"
+    assert _up_settings(["--flow", "live", "--mode", "lossless"]).flow == "live"  # a flow named as such wins
 
 
 def test_deprecated_mode_through_the_command(shared_data, tmp_path):

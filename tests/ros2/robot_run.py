@@ -27,18 +27,18 @@ def robot(camera_node: str, make_camera, *nodes: str):
     """A router like rmw_zenohd on a free port, the node ``camera_node`` publishing with the
     camera ``make_camera(node)``, and more ``nodes`` by name; all closed afterwards."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    router = zenoh.open(router_config(endpoint))
-    opened = {name: FakeNode(endpoint, name) for name in (camera_node, *nodes)}
-    camera = make_camera(opened[camera_node])
-    camera.start()
-    try:
+    with contextlib.ExitStack() as stack:  # whatever was opened is closed, a failed start too
+        router = zenoh.open(router_config(endpoint))
+        stack.callback(router.close)
+        opened = {}
+        for name in (camera_node, *nodes):
+            opened[name] = FakeNode(endpoint, name)
+            stack.callback(opened[name].close)
+        camera = make_camera(opened[camera_node])
+        camera.start()
+        stack.callback(camera.join, 2)
+        stack.callback(camera.stop.set)
         yield Robot(endpoint, camera, opened)
-    finally:
-        camera.stop.set()
-        camera.join(2)
-        for node in opened.values():
-            node.close()
-        router.close()
 
 
 def up_against(robot: Robot, door: str, shared_data: Path, tmp_path: Path, source: str, *flags: str) -> Proc:

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.tracker.byte_tracker import ByteTracker, TrackerConfig, assign, iou_matrix
+from services.tracker.byte_tracker import ByteTracker, TrackerConfig
+from services.tracker.matching import assign, iou_matrix
 
 from .sim import FPS, box, feed, ids_near, random_scene, stamp
 
