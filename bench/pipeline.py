@@ -263,6 +263,11 @@ def run(quick: bool) -> list[Row]:
 def fps_rows(fps: dict, results: dict, reps: int) -> list[Row]:
     pipe, mono = results["pipeline"], results["monolith"]
     layout = f"{mono[0]['workers']} workers x {mono[0]['threads']} thread"
+
+    def per_run(field: str) -> dict[str, list[float]]:
+        """``field`` of every rep, for the runs that have an fps (pipeline, monolith)."""
+        return {k: [r[field] for r in v] for k, v in results.items() if k in fps}
+
     rows = [
         ratio_row(
             BENCH,
@@ -289,7 +294,7 @@ def fps_rows(fps: dict, results: dict, reps: int) -> list[Row]:
         ratio_row(
             BENCH,
             "inference mean in that run",
-            {k: [r["inference_ms_mean"] for r in v] for k, v in results.items() if k in fps},
+            per_run("inference_ms_mean"),
             "pipeline",
             "monolith",
             "ms",
@@ -298,7 +303,7 @@ def fps_rows(fps: dict, results: dict, reps: int) -> list[Row]:
         ratio_row(
             BENCH,
             "CPU per frame, all processes",
-            {k: [r["cpu_ms_per_frame"] for r in v] for k, v in results.items() if k in fps},
+            per_run("cpu_ms_per_frame"),
             "pipeline",
             "monolith",
             "ms",
