@@ -30,7 +30,7 @@ def _model_path() -> str:
 
 
 def _frames(n: int) -> list[np.ndarray]:
-    from services.camera.sources import SyntheticSource
+    from services.sources.source import SyntheticSource
 
     src = SyntheticSource(640, 480)
     return [src.read() for _ in range(n)]

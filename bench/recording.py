@@ -71,7 +71,7 @@ def _cpu(proc: ManagedProcess) -> float:
 
 
 def _frames_in(path: Path) -> list[int]:
-    from services.recorder.reading import Recording
+    from services.sources.mcap_reader import Recording
 
     rec = Recording(path)
     return [m.decode(e.data, m.Frame).seq for e in rec.messages(["vm/cam0/frame"])]

@@ -150,7 +150,7 @@ def plan(
         problems.append(f"unknown service {min(unknown)!r} (choose from {', '.join(MODULES)})")
     cams = cameras(s, settings_file, problems) if "camera" in wanted else []
     if s.ros2:  # the bridge and a ros2: camera source both reach the robot there (docs/ros2.md)
-        from services.camera.ros2_source import with_endpoint
+        from services.sources.ros2_topic import with_endpoint
         from shared.zsession import check_endpoint
 
         endpoint = problems.check(check_endpoint, s.ros2)

@@ -43,7 +43,7 @@ def check_source(spec: str) -> None:
     to its camera, which retries it while offline."""
     if is_live(spec):
         return
-    from services.camera.sources import open_source
+    from services.sources.source import open_source
 
     open_source(spec).close()
 

@@ -18,7 +18,7 @@ import time
 import cv2
 import numpy as np
 
-from services.camera.rgbd_sources import intrinsics_from
+from services.sources.rgbd import intrinsics_from
 from shared import messages as m
 from shared.geometry import Intrinsics, StaticTransform
 from shared.service import about_frame

@@ -14,7 +14,7 @@ import zenoh
 from services.camera.lossless import EXIT_NO_CONSUMER, LosslessSender, ResumeState
 from services.camera.rgbd_publish import RGBDPublisher
 from services.camera.snapshots import Snapshots
-from services.camera.sources import (
+from services.sources.source import (
     EndOfStream,
     SourceError,
     VideoSource,

@@ -16,7 +16,7 @@ import msgspec
 import zenoh
 
 from services.recorder.convert import META_ENCODING
-from services.recorder.reading import Recording
+from services.sources.mcap_reader import Recording
 from shared import messages as m
 from shared.service import Service, serve
 from shared.settings import CommonSettings, UsageError, add_flags, doc, load

@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from services.camera.synthetic_rgbd import Figure, Scene
+from services.sources.synthetic_rgbd import Figure, Scene
 from shared.geometry import Intrinsics, StaticTransform
 
 PERSON_CROPS = [

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from services.camera.rgbd_publish import parse_camera_info, parse_extrinsics
-from services.camera.rgbd_sources import TUM_INTRINSICS, RGBDSource, intrinsics_from
-from services.camera.sources import EndOfStream, open_source
+from services.sources.rgbd import TUM_INTRINSICS, RGBDSource, intrinsics_from
+from services.sources.source import EndOfStream, open_source
 from shared.settings import UsageError
 from tests.depth.scene import CAMERAS, camera_pose, write_scene_json
 

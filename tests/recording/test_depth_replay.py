@@ -16,8 +16,8 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from rosbags.rosbag2 import StoragePlugin, Writer
 
-from services.camera.mcap_source import RecordingSource
-from services.camera.synthetic_rgbd import Scene
+from services.sources.recording import RecordingSource
+from services.sources.synthetic_rgbd import Scene
 from shared import messages as m
 from shared import rosmsg
 from shared.settings import UsageError

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from services.camera.mcap_source import RecordingSource, claims, parse_spec
 from services.recorder.record import split_paths
+from services.sources.recording import RecordingSource, claims, parse_spec
 from shared.settings import UsageError
 
 

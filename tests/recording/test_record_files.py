@@ -14,7 +14,7 @@ from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader, make_reader
 from mcap.stream_reader import StreamReader
 
-from services.recorder.reading import Recording
+from services.sources.mcap_reader import Recording
 from shared import messages as m
 from shared.procs import wait_for
 from tests.samples import bgr_frame

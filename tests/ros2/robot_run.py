@@ -10,7 +10,7 @@ from pathlib import Path
 
 import zenoh
 
-from services.camera.sources import SourceError
+from services.sources.source import SourceError
 from tests.harness import Proc, free_port, visionmesh
 from tests.ros2.stand_in import IMAGE_DDS, IMAGE_HASH, FakeNode, router_config
 

@@ -169,7 +169,7 @@ class FakeRGBDCamera(threading.Thread):
     """A realsense2_camera with align_depth on: every PERIOD_NS, a bgr8 Image on
     /camera/color/image_raw, a 16UC1 depth Image aligned to it (same stamp, same size) on
     /camera/aligned_depth_to_color/image_raw and a CameraInfo on /camera/color/camera_info, the
-    frames rendered from ``scene`` (a services.camera.synthetic_rgbd.Scene, so its truth is known)."""
+    frames rendered from ``scene`` (a services.sources.synthetic_rgbd.Scene, so its truth is known)."""
 
     TOPICS: ClassVar[dict] = {
         "image": ("/camera/color/image_raw", IMAGE_DDS, IMAGE_HASH, "sensor_msgs/msg/Image"),

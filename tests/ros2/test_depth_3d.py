@@ -9,7 +9,7 @@ import numpy as np
 import zenoh
 import zenoh.ext
 
-from services.camera.sources import open_source
+from services.sources.source import open_source
 from shared import messages as m
 from shared.procs import wait_for
 from tests.depth.scene import PEOPLE_BASE, camera_pose, extrinsics_text, scene

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.camera.sources import open_source
+from services.sources.source import open_source
 from shared.procs import wait_for
 from tests.ros2.robot_run import read_until, robot, subscribes_to_the_camera
 from tests.ros2.stand_in import FakeCamera, video_frames

@@ -8,8 +8,8 @@ import pytest
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from scipy.spatial.transform import Rotation
 
-from services.camera.ros2_source import parse_spec
 from services.ros2.spatial import box_frame, transform_of
+from services.sources.ros2_topic import parse_spec
 from shared import messages as m
 from shared import rosmsg
 from shared.geometry import Intrinsics, StaticTransform

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from services.camera.ros2_source import parse_spec, with_endpoint
 from services.launcher import UpSettings, plan
+from services.sources.ros2_topic import parse_spec, with_endpoint
 from shared.settings import UsageError
 
 

@@ -20,7 +20,7 @@ VARIANTS = {  # pattern -> the one file allowed to hold it
     r"^def (?:free_port|port_is_free)\(": "shared/procs.py",
     r"SystemExit\(2\)|sys\.exit\(2\)": None,  # usage errors are UsageError
     r"\b_procs\b|_port_free\b|def _fail\(": None,  # the old toolkits and error helpers
-    r"^IMAGE_(?:SUFFIXES|EXTS) =": "services/camera/sources.py",
+    r"^IMAGE_(?:SUFFIXES|EXTS) =": "services/sources/source.py",
     r"^def resolve_source\(": "shared/assets.py",
     r"^def layout\(": "services/detector/layout.py",
 }

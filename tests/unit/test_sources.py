@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from services.camera.sources import EndOfStream, FolderSource, SyntheticSource, backoff_delays, open_source
+from services.sources.source import EndOfStream, FolderSource, SyntheticSource, backoff_delays, open_source
 from shared.settings import UsageError
 
 

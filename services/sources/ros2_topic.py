@@ -40,9 +40,9 @@ from urllib.parse import parse_qs, urlencode
 import numpy as np
 import zenoh
 
-from services.camera.sources import Source, SourceError, SourceInfo
 from services.ros2 import wire
 from services.ros2.node import NodeConfig, RosNode, default_domain
+from services.sources.source import Source, SourceError, SourceInfo
 from shared import rosmsg
 from shared.depth_pairing import DepthPairer
 from shared.settings import CommonSettings, UsageError

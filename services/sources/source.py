@@ -208,7 +208,7 @@ def open_source(spec: str, offline_ok: bool = False) -> Source:
     """Recognise ``spec`` and open it; UsageError naming the problem if it cannot be.
     ``offline_ok``: a stream or webcam that does not answer yet is returned unopened."""
     _check_readable_folder(Path(spec).expanduser())
-    from services.camera.rgbd_sources import open_rgbd_source  # tum:DIR, TUM folders, synthetic-rgbd
+    from services.sources.rgbd import open_rgbd_source  # tum:DIR, TUM folders, synthetic-rgbd
 
     rgbd = open_rgbd_source(spec)
     if rgbd is not None:
@@ -223,7 +223,7 @@ def open_source(spec: str, offline_ok: bool = False) -> Source:
             raise UsageError(f"bad synthetic size {size!r}: each side 1-16384, at most {MAX_SYNTHETIC_PIXELS} pixels")
         return SyntheticSource(w, h)
     if spec.startswith("ros2:"):  # a ROS 2 topic over rmw_zenoh; zenoh and rosbags load only then
-        from services.camera.ros2_source import Ros2Source
+        from services.sources.ros2_topic import Ros2Source
 
         return Ros2Source(spec)
     if spec.startswith(STREAM_SCHEMES):
@@ -240,7 +240,7 @@ def open_source(spec: str, offline_ok: bool = False) -> Source:
         except SourceError as exc:
             raise UsageError(f"{exc} (is the device there, and readable?)") from None
     # A recording: FILE.mcap[#TOPIC], a ros2 bag folder, split files (mcap, rosbags load on open).
-    from services.camera import mcap_source
+    from services.sources import recording as mcap_source
 
     if mcap_source.claims(spec):
         return mcap_source.RecordingSource(spec)

@@ -7,7 +7,7 @@ or a folder of split ``visionmesh record`` files. Options follow a ``#``:
   channel, else the first ``sensor_msgs/Image`` or ``CompressedImage`` topic, by name);
 - ``rec.mcap#rate=2``: live replay at twice the recorded speed; both: ``rec.mcap#/cam0/image_raw&rate=2``;
 - ``depth=TOPIC``, ``camera_info=TOPIC``: the aligned depth and camera_info topics (default: the
-  ones beside the image topic when there is one obvious pair, see ``recorder/depth_topics.py``).
+  ones beside the image topic when there is one obvious pair, see ``sources/depth_topics.py``).
 
 With a depth topic the source is an RGB-D source (``services/camera/rgbd_publish.py``): each
 ``read()`` also sets ``depth``, the depth frame of the nearest stamp within half a frame period
@@ -31,7 +31,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from services.camera.sources import EndOfStream, Source, SourceError, SourceInfo
+from services.sources.source import EndOfStream, Source, SourceError, SourceInfo
 from shared.depth_pairing import DepthPairer
 from shared.settings import UsageError
 
@@ -110,8 +110,8 @@ def frame_topics(topics: dict) -> dict[str, list[str]]:
 
 class RecordingSource(Source):
     def __init__(self, spec: str):
-        from services.recorder import depth_topics
-        from services.recorder.reading import Recording
+        from services.sources import depth_topics
+        from services.sources.mcap_reader import Recording
 
         path, topic, self.rate, depth, camera_info = parse_spec(spec)
         if not path.exists():
@@ -158,7 +158,7 @@ class RecordingSource(Source):
 
     def _pull(self) -> bool:
         """Read one more message: a colour frame is queued, depth and camera_info are taken in."""
-        from services.recorder import depth_topics
+        from services.sources import depth_topics
 
         entry = next(self._entries, None)
         if entry is None:
@@ -186,7 +186,7 @@ class RecordingSource(Source):
                 return
 
     def _paired_depth(self, stamp: int, width: int, height: int):
-        from services.recorder import depth_topics
+        from services.sources import depth_topics
 
         pairing = self.pairer.pair(stamp, width, height)
         if pairing.depth is None:

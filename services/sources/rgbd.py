@@ -24,8 +24,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from services.camera.sources import EndOfStream, Source, SourceError, SourceInfo
-from services.camera.synthetic_rgbd import Figure, Scene, drawn_figure
+from services.sources.source import EndOfStream, Source, SourceError, SourceInfo
+from services.sources.synthetic_rgbd import Figure, Scene, drawn_figure
 from shared.depth_pairing import DepthPairer
 from shared.geometry import Intrinsics, StaticTransform
 from shared.settings import UsageError

@@ -16,7 +16,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from services.camera.sources import IMAGE_SUFFIXES  # one set of image formats for both
+from services.sources.source import IMAGE_SUFFIXES  # one set of image formats for both
 
 VIDEO_EXTS = {".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg", ".wmv"}
 MULTI_FRAME_EXTS = {".gif", ".png", ".apng", ".webp", ".tif", ".tiff"}
@@ -53,7 +53,7 @@ class Item:
 
 def is_recording(spec: str) -> bool:
     """Whether ``spec`` names a recording (MCAP) that the camera's recording source reads."""
-    from services.camera.mcap_source import claims
+    from services.sources.recording import claims
 
     return claims(spec)
 
@@ -129,7 +129,7 @@ def _capture(item: Item) -> cv2.VideoCapture:
 def frames(item: Item, stride: int = 1) -> Iterator[tuple[int, np.ndarray]]:
     """(frame index, BGR image) of every ``stride``-th frame of a video, recording or stream."""
     if is_recording(item.spec):  # the replay source's frames, as fast as they decode
-        from services.camera.mcap_source import read_frames
+        from services.sources.recording import read_frames
 
         all_frames = (img for _, _, img in read_frames(item.spec))
     elif Path(item.spec).suffix.lower() in MULTI_FRAME_EXTS and item.kind == "video":
@@ -162,7 +162,7 @@ def frame_count(item: Item) -> int:
     if item.kind == "stream":
         return 0
     if is_recording(item.spec):
-        from services.camera.mcap_source import RecordingSource
+        from services.sources.recording import RecordingSource
 
         return RecordingSource(item.spec).info.frame_count or 0
     if Path(item.spec).suffix.lower() in MULTI_FRAME_EXTS:
