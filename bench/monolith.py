@@ -2,7 +2,7 @@
 
 It runs the project's own cores (cv2 decoding as the camera does, the detector's letterbox,
 model and decoding, the tracker's reorder window, ByteTracker and EventBuilder) laid out as
-``visionmesh up`` lays out the services (services.launcher.detector_layout), so that the
+``visionmesh up`` lays out the services (services.up.launcher.detector_layout), so that the
 pipeline is compared with the same parallelism and the same work, and only the distribution
 differs:
 
@@ -31,7 +31,7 @@ import cv2
 import numpy as np
 
 from bench.common import assets_dir, peak_rss_mb
-from services.launcher import detector_layout
+from services.up.launcher import detector_layout
 from shared.procs import usable_cpus
 
 SKIP = 20

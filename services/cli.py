@@ -27,7 +27,7 @@ class Command:
 
 
 COMMANDS: dict[str, Command] = {
-    "up": Command("services.launcher", "start the whole pipeline locally and supervise it"),
+    "up": Command("services.up.launcher", "start the whole pipeline locally and supervise it"),
     "camera": Command("services.camera.service", "publish frames from a video, folder, webcam, stream or pattern"),
     "detector": Command("services.detector.service", "run a YOLO-family ONNX model on frames"),
     "tracker": Command("services.tracker.service", "track detections into objects and events"),

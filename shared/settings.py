@@ -149,7 +149,7 @@ def _from_env(cls, env) -> dict[str, Any]:
 
 
 TABLES: dict[str, tuple[str, str]] = {
-    "up": ("services.launcher", "UpSettings"),
+    "up": ("services.up.launcher", "UpSettings"),
     "camera": ("services.camera.service", "CameraSettings"),
     "cameras": ("services.camera.service", "CameraSettings"),
     "detector": ("services.detector.service", "DetectorSettings"),

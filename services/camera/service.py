@@ -23,7 +23,7 @@ from services.sources.source import (
     redact,
     sleep_until,
 )
-from services.up_checks import check_fps
+from services.up.checks import check_fps
 from shared import assets, keys
 from shared import messages as m
 from shared.rates import RateWindow

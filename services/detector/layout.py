@@ -1,7 +1,7 @@
 """How many frames a detector works on at once, and on how many threads each: the one rule.
 
 The detector's own defaults (``--workers 0 --threads 0``) and ``visionmesh up``
-(services/launcher.py) both take their layout from :func:`layout`, so a detector started by
+(services/up/launcher.py) both take their layout from :func:`layout`, so a detector started by
 hand and one started by ``up`` on the same cores run alike.
 """
 

@@ -30,7 +30,7 @@ from services.monitor.settings import MonitorSettings, parse_http
 from services.monitor.stats import CameraStats, Services
 from services.monitor.view import AnnotatedView
 from services.monitor.web import WebServer
-from services.up_checks import check_writable_file
+from services.up.checks import check_writable_file
 from shared import messages as m
 from shared.service import Service, serve
 from shared.settings import UsageError, add_flags, load

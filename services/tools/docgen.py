@@ -20,7 +20,6 @@ BEGIN, END = "<!-- GENERATED: message fields -->", "<!-- END GENERATED -->"
 def _settings_classes():
     from services.camera.service import CameraSettings
     from services.detector.service import DetectorSettings
-    from services.launcher import UpSettings
     from services.monitor.service import MonitorSettings
     from services.motion.service import MotionSettings
     from services.recorder.live import FoxgloveSettings
@@ -28,6 +27,7 @@ def _settings_classes():
     from services.recorder.record import RecordSettings
     from services.ros2.bridge import Ros2Settings
     from services.tracker.service import TrackerSettings
+    from services.up.launcher import UpSettings
 
     return [
         ("visionmesh up", UpSettings, False),

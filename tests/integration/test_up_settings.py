@@ -190,7 +190,7 @@ def wait_listening(up, port: int, timeout: float = 30.0) -> int:
 
 
 def _up_settings(argv: list[str]):
-    from services import launcher
+    from services.up import launcher
     from shared.settings import new_parser
 
     parser = new_parser("visionmesh up", "up")
@@ -201,7 +201,7 @@ def _up_settings(argv: list[str]):
 def test_deprecated_mode_is_the_flow_for_one_release(tmp_path, capsys, monkeypatch):
     """`up --mode lossless` and a settings file's `mode = "lossless"` still set the flow, each
     with one line on stderr; --flow gives none, and the children get the flow as --flow."""
-    from services.launcher import plan
+    from services.up.launcher import plan
 
     monkeypatch.delenv("VISIONMESH_SETTINGS", raising=False)
     note = "visionmesh up: --mode is deprecated, use --flow\n"

@@ -5,7 +5,7 @@ from __future__ import annotations
 import msgspec
 import pytest
 
-from services.launcher import UpSettings, plan
+from services.up.launcher import UpSettings, plan
 from shared.settings import UsageError
 
 

@@ -54,7 +54,7 @@ def test_split_names_follow_ros2_bag_record():
 
 
 def test_up_foxglove_starts_the_server_as_a_child(shared_data):
-    from services.launcher import UpSettings, plan
+    from services.up.launcher import UpSettings, plan
 
     children, _, _ = plan(
         UpSettings(source="synthetic", assets=str(shared_data), foxglove=True, foxglove_args="--port 8799")

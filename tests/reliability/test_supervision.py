@@ -16,7 +16,7 @@ import time
 import psutil
 import pytest
 
-from services.supervisor import Child, Supervisor
+from services.up.supervisor import Child, Supervisor
 from shared.procs import wait_for
 from tests.harness import Proc, free_port, visionmesh
 from tests.reliability.lossless_run import demo_up

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from services.launcher import UpSettings, plan
 from services.sources.ros2_topic import parse_spec, with_endpoint
+from services.up.launcher import UpSettings, plan
 from shared.settings import UsageError
 
 

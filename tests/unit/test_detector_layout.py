@@ -6,7 +6,7 @@ import pytest
 
 from services.detector.layout import MAX_WORKERS, layout
 from services.detector.service import DetectorSettings, threads_for, workers_for
-from services.launcher import detector_layout
+from services.up.launcher import detector_layout
 from shared.procs import usable_cpus
 
 

@@ -110,9 +110,9 @@ def test_help_shows_each_default_once():
 
 
 def test_up_cameras_from_the_file_and_the_flags(tmp_path):
-    from services.launcher import UpSettings
-    from services.up_cameras import CameraPlan, cameras
-    from services.up_preflight import Problems
+    from services.up.cameras import CameraPlan, cameras
+    from services.up.launcher import UpSettings
+    from services.up.preflight import Problems
 
     one = tmp_path / "one.toml"
     one.write_text('[camera]\nsource = "synthetic"\ncamera_id = "door"\n')

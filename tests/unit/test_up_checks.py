@@ -1,12 +1,12 @@
-"""services/up_checks.py: each bad `up` setting is one UsageError naming it."""
+"""services/up/checks.py: each bad `up` setting is one UsageError naming it."""
 
 from __future__ import annotations
 
 import msgspec
 import pytest
 
-from services.launcher import UpSettings
-from services.up_checks import check_fps, check_up, check_writable_file, split_args
+from services.up.checks import check_fps, check_up, check_writable_file, split_args
+from services.up.launcher import UpSettings
 from shared.settings import UsageError
 
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 import importlib
 import os
 
-from services.up_checks import check_up
+from services.up.checks import check_up
 from shared import assets
 from shared.settings import TABLES, UsageError, add_flags, load, new_parser
 

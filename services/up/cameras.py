@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import msgspec
 
-from services.up_preflight import Problems
+from services.up.preflight import Problems
 from shared import assets
 from shared.settings import read_toml
 
