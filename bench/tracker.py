@@ -1,7 +1,7 @@
 """Our ByteTracker against supervision's ByteTrack and Roboflow `trackers` peers.
 
 Same detections for everyone (every det.txt row, scores down to 0.01; each tracker
-splits high/low by its own thresholds), same TrackEval scoring (services.tracker.mot),
+splits high/low by its own thresholds), same TrackEval scoring (services.mot.track_mot),
 MOT17-02/04/05 half-val + TUD-Campus (full; its Faster R-CNN never saw it), each at its
 true frame rate (seqinfo.ini; TUD 25 fps). Three conditions: every frame, and every 2nd
 and every 3rd frame kept (``track-mot --stride``): our tracker gets the true time stamps,
@@ -27,7 +27,7 @@ import warnings
 import numpy as np
 
 from bench.common import Row, assets_dir
-from services.tracker import mot
+from services.mot import track_mot as mot
 from services.tracker.byte_tracker import ByteTracker, TrackerConfig
 
 DATA = assets_dir() / "mot"

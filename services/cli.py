@@ -36,7 +36,7 @@ COMMANDS: dict[str, Command] = {
     "router": Command("services.router", "run a Zenoh router (stands in for zenohd)"),
     "ros2": Command("services.ros2.bridge", "publish detections, tracks and images as ROS 2 topics (rmw_zenoh)"),
     "detect": Command("services.detector.detect_cli", "one-shot detection on images, folders and videos", run="run"),
-    "track-mot": Command("services.tracker.mot", "run the tracker on a MOTChallenge detection file", run="run"),
+    "track-mot": Command("services.mot.track_mot", "run the tracker on a MOTChallenge detection file", run="run"),
     "list": Command("services.tools.topics", "list live services and active keys", "add_list_arguments", "list_main"),
     "echo": Command(
         "services.tools.topics", "print messages on a key as JSON or YAML", "add_echo_arguments", "echo_main"

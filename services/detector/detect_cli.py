@@ -25,6 +25,15 @@ import cv2
 import msgspec
 import numpy as np
 
+from services.sources.detect_inputs import (
+    DetectError,
+    Item,
+    expand,
+    frame_count,
+    frames,
+    read_image,
+    source_fps,
+)
 from shared.settings import UsageError
 
 from .detect_output import (
@@ -33,15 +42,6 @@ from .detect_output import (
     progress_line,
     write_labels,
     yolo_lines,
-)
-from .detect_sources import (
-    DetectError,
-    Item,
-    expand,
-    frame_count,
-    frames,
-    read_image,
-    source_fps,
 )
 from .letterbox import as_bgr
 

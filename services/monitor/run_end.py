@@ -89,7 +89,7 @@ class RunEnd:
         return summary
 
     def _print(self, dashboard: bool) -> None:
-        from services.tools.table import stats_table
+        from services.monitor.table import stats_table
 
         text = stats_table(self.snapshot())
         if dashboard:

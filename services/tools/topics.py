@@ -13,13 +13,13 @@ import time
 import msgspec
 import zenoh
 
+from services.monitor.table import stats_table
 from services.tools.discover import (
     NotFound,
     pipeline_session,
     where,
     with_default_endpoint,
 )
-from services.tools.table import stats_table
 from shared import messages as m
 from shared.keys import Keys
 from shared.settings import CommonSettings, UsageError, add_flags, load

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.tracker import mot
+from services.mot import track_mot as mot
 from shared.settings import new_parser
 
 REPO = Path(__file__).resolve().parents[2]
@@ -198,7 +198,7 @@ def test_track_sequence_stamps_and_half_val_frames():
 
 def _cli(*argv):
     return subprocess.run(
-        [sys.executable, "-m", "services.tracker.mot", *map(str, argv)],
+        [sys.executable, "-m", "services.mot.track_mot", *map(str, argv)],
         cwd=REPO,
         capture_output=True,
         text=True,

@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
-    from .mot import GroundTruth
+    from services.mot.track_mot import GroundTruth
 
 __all__ = ["DISTRACTORS", "EvalResult", "Metrics", "MotError", "box_iou_xywh", "combine", "evaluate", "format_table"]
 

@@ -1,6 +1,6 @@
 """MOTChallenge I/O, evaluation (TrackEval) and the ``visionmesh track-mot`` command.
 
-Scoring lives in mot_eval.py (re-exported here). MOT15 ground truth (10 columns:
+Scoring lives in evaluate.py (re-exported here). MOT15 ground truth (10 columns:
 world x, y, z after the flag, e.g. TUD) has no classes: every row with flag 1 is a
 pedestrian; MOT16/17 has 9 (class, visibility).
 
@@ -22,10 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from shared.settings import UsageError
-
-from .byte_tracker import ByteTracker, TrackerConfig, warm
-from .mot_eval import (
+from services.mot.evaluate import (
     DISTRACTORS,
     EvalResult,
     Metrics,
@@ -35,6 +32,8 @@ from .mot_eval import (
     evaluate,
     format_table,
 )
+from services.tracker.byte_tracker import ByteTracker, TrackerConfig, warm
+from shared.settings import UsageError
 
 __all__ = [
     "DISTRACTORS",
@@ -390,7 +389,7 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m services.tracker.mot``: the ``visionmesh track-mot`` command itself."""
+    """``python -m services.mot.track_mot``: the ``visionmesh track-mot`` command itself."""
     from services.cli import main as visionmesh
 
     return visionmesh(["track-mot", *(sys.argv[1:] if argv is None else argv)])
