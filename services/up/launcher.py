@@ -25,9 +25,9 @@ import zenoh
 from services.detector.layout import layout
 from services.up.cameras import CameraPlan, cameras
 from services.up.preflight import Problems, check_all
-from services.up.report import status_line
-from services.up.report import verdict as _verdict
+from services.up.status_line import status_line
 from services.up.supervisor import Child, Supervisor
+from services.up.verdict import verdict as _verdict
 from shared import messages as m
 from shared.keys import Keys
 from shared.procs import endpoint_is_free, free_port, usable_cpus
