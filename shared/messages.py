@@ -29,11 +29,6 @@ CHANNELS = {"bgr8": 3, "rgb8": 3, "mono8": 1}
 NonNegInt = Annotated[int, Meta(ge=0)]
 
 
-def D(tp, text: str):
-    """A field type with its description, which the JSON Schema and docs/protocol.md show."""
-    return Annotated[tp, Meta(description=text)]
-
-
 Dimension = Annotated[int, Meta(ge=1, le=16384)]
 
 # Identifiers are checked at decode: a name that becomes a key chunk follows the one rule of
@@ -53,12 +48,11 @@ Name = Annotated[
 OptionalName = Annotated[str, Meta(pattern=f"^({_NAME_BODY})?$(?!\\n)", max_length=NAME_MAX)]
 
 
-def Printable(max_length: int):
-    """Text without control characters, at most ``max_length`` characters."""
-    return Annotated[str, Meta(pattern=r"^[^\x00-\x1f\x7f]*$(?!\n)", max_length=max_length)]
-
-
-Label = Printable(64)
+PRINTABLE_PATTERN = r"^[^\x00-\x1f\x7f]*$(?!\n)"
+"""Text without control characters; each alias below adds its own length limit."""
+Label = Annotated[str, Meta(pattern=PRINTABLE_PATTERN, max_length=64)]
+Printable128 = Annotated[str, Meta(pattern=PRINTABLE_PATTERN, max_length=128)]
+Printable255 = Annotated[str, Meta(pattern=PRINTABLE_PATTERN, max_length=255)]
 MAX_OBJECTS = 2048
 """Detections or tracks in one message (a detector keeps at most 300 per frame by default)."""
 MAX_THUMBNAIL_BYTES = 1024 * 1024
@@ -84,23 +78,30 @@ class Frame(Message, kw_only=True):
 
     camera_id: Name
     seq: NonNegInt
-    stamp_ns: D(
+    stamp_ns: Annotated[
         NonNegInt,
-        "Capture time (ns since the Unix epoch). Live sources: the wall clock when"
-        " the frame was captured. Recorded sources (files, folders, recordings): the"
-        " run's start plus the frame's media time, so results do not depend on the"
-        " machine's speed.",
-    )
+        Meta(
+            description="Capture time (ns since the Unix epoch). Live sources: the wall clock when"
+            " the frame was captured. Recorded sources (files, folders, recordings): the"
+            " run's start plus the frame's media time, so results do not depend on the"
+            " machine's speed."
+        ),
+    ]
     width: Dimension
     height: Dimension
     encoding: Encoding
-    data: D(memoryview, "Pixels row-major, no padding (bgr8/rgb8/mono8), or a JPEG file.")
-    stream: D(OptionalName, "Random id of this camera run; lossless credits refer to it.") = ""
-    assignee: D(OptionalName, "Lossless mode: the consumer this frame is for. Empty: for everyone (live).") = ""
-    publish_ns: D(NonNegInt, "When the camera published it, after reading and encoding.") = 0
-    read_ns: D(
-        NonNegInt, "Wall clock when the camera read it (0: same as stamp_ns); latencies are measured from it."
-    ) = 0
+    data: Annotated[memoryview, Meta(description="Pixels row-major, no padding (bgr8/rgb8/mono8), or a JPEG file.")]
+    stream: Annotated[OptionalName, Meta(description="Random id of this camera run; lossless credits refer to it.")] = (
+        ""
+    )
+    assignee: Annotated[
+        OptionalName, Meta(description="Lossless mode: the consumer this frame is for. Empty: for everyone (live).")
+    ] = ""
+    publish_ns: Annotated[NonNegInt, Meta(description="When the camera published it, after reading and encoding.")] = 0
+    read_ns: Annotated[
+        NonNegInt,
+        Meta(description="Wall clock when the camera read it (0: same as stamp_ns); latencies are measured from it."),
+    ] = 0
 
 
 class FrameHeader(Struct, array_like=True):
@@ -133,15 +134,19 @@ def decode_header(attachment) -> FrameHeader | None:
 # 3D, where a camera has depth (absent, and not sent, otherwise). Frames are tf frame ids.
 Vec3 = Annotated[list[float], Meta(min_length=3, max_length=3)]
 Vec2 = Annotated[list[float], Meta(min_length=2, max_length=2)]
-FrameId = Printable(128)
-PositionM = D(Vec3 | None, "Box centre (x, y, z) in metres in ``position_frame``; absent without depth.")
-SizeM = D(Vec2 | None, "Width and height in metres at the box's depth.")
-PositionFrame = D(
+FrameId = Printable128
+PositionM = Annotated[
+    Vec3 | None, Meta(description="Box centre (x, y, z) in metres in ``position_frame``; absent without depth.")
+]
+SizeM = Annotated[Vec2 | None, Meta(description="Width and height in metres at the box's depth.")]
+PositionFrame = Annotated[
     FrameId,
-    "tf frame of ``position_m``: the base frame, or without extrinsics the camera's"
-    " optical frame (x right, y down, z forward).",
-)
-DepthConfidence = D(Annotated[float, Meta(ge=0.0, le=1.0)], "How solid the depth under the box was (0..1).")
+    Meta(
+        description="tf frame of ``position_m``: the base frame, or without extrinsics the camera's"
+        " optical frame (x right, y down, z forward)."
+    ),
+]
+DepthConfidence = Annotated[float, Meta(ge=0.0, le=1.0, description="How solid the depth under the box was (0..1).")]
 
 
 class Detection(Struct, kw_only=True, omit_defaults=True):
@@ -155,8 +160,8 @@ class Detection(Struct, kw_only=True, omit_defaults=True):
     depth_confidence: DepthConfidence = 0.0
 
 
-FrameRef = D(NonNegInt, "The frame's seq.")
-FrameStamp = D(NonNegInt, "The frame's capture time (ns since the Unix epoch).")
+FrameRef = Annotated[NonNegInt, Meta(description="The frame's seq.")]
+FrameStamp = Annotated[NonNegInt, Meta(description="The frame's capture time (ns since the Unix epoch).")]
 
 
 class FrameResult(Message, kw_only=True):
@@ -165,26 +170,30 @@ class FrameResult(Message, kw_only=True):
     camera_id: Name
     seq: FrameRef
     stamp_ns: FrameStamp
-    stream: D(OptionalName, "The frame's camera run (``Frame.stream``): seqs restart with a new run.") = ""
+    stream: Annotated[
+        OptionalName, Meta(description="The frame's camera run (``Frame.stream``): seqs restart with a new run.")
+    ] = ""
 
 
 class Detections(FrameResult, kw_only=True):
     """The objects a detector found in one frame, boxes in the frame's pixels."""
 
-    width: D(Dimension, "The frame's width in pixels.")
-    height: D(Dimension, "The frame's height in pixels.")
-    model: D(Printable(128), "Model name (its file stem).")
-    instance: D(Name, "The detector instance that produced it.")
-    preprocess_ms: D(float, "Letterbox and tensor preparation time.")
-    inference_ms: D(float, "onnxruntime run time.")
-    postprocess_ms: D(float, "Decoding and NMS time.")
-    publish_ns: D(NonNegInt, "When the detector published it.")
-    frame_read_ns: D(NonNegInt, "``Frame.read_ns`` of the input (0: use stamp_ns).") = 0
-    skipped: D(
+    width: Annotated[Dimension, Meta(description="The frame's width in pixels.")]
+    height: Annotated[Dimension, Meta(description="The frame's height in pixels.")]
+    model: Annotated[Printable128, Meta(description="Model name (its file stem).")]
+    instance: Annotated[Name, Meta(description="The detector instance that produced it.")]
+    preprocess_ms: Annotated[float, Meta(description="Letterbox and tensor preparation time.")]
+    inference_ms: Annotated[float, Meta(description="onnxruntime run time.")]
+    postprocess_ms: Annotated[float, Meta(description="Decoding and NMS time.")]
+    publish_ns: Annotated[NonNegInt, Meta(description="When the detector published it.")]
+    frame_read_ns: Annotated[NonNegInt, Meta(description="``Frame.read_ns`` of the input (0: use stamp_ns).")] = 0
+    skipped: Annotated[
         bool,
-        "Not inferred (``--motion-gate``): nothing moved and no track was active, so"
-        " ``detections`` is empty by design; the tracker predicts through it.",
-    ) = False
+        Meta(
+            description="Not inferred (``--motion-gate``): nothing moved and no track was active, so"
+            " ``detections`` is empty by design; the tracker predicts through it."
+        ),
+    ] = False
     detections: Annotated[list[Detection], Meta(max_length=MAX_OBJECTS)]
 
 
@@ -192,46 +201,57 @@ class Motion(FrameResult, kw_only=True):
     """Where one frame changed against the background, from the motion stage; one per frame
     it processes (newest wins: under load a frame may have none)."""
 
-    width: D(Dimension, "The frame's width in pixels.")
-    height: D(Dimension, "The frame's height in pixels.")
-    boxes: D(Annotated[list[Box], Meta(max_length=64)], "Moving regions, largest first; empty: nothing moved.")
-    moving_fraction: D(Annotated[float, Meta(ge=0.0, le=1.0)], "Share of the (unmasked) pixels that changed.")
-    edge_density: D(
+    width: Annotated[Dimension, Meta(description="The frame's width in pixels.")]
+    height: Annotated[Dimension, Meta(description="The frame's height in pixels.")]
+    boxes: Annotated[
+        Annotated[list[Box], Meta(max_length=64)],
+        Meta(description="Moving regions, largest first; empty: nothing moved."),
+    ]
+    moving_fraction: Annotated[
+        Annotated[float, Meta(ge=0.0, le=1.0)], Meta(description="Share of the (unmasked) pixels that changed.")
+    ]
+    edge_density: Annotated[
         Annotated[float, Meta(ge=0.0, le=1.0)] | None,
-        "Share of Canny edge pixels; absent unless the stage computes it.",
-    ) = None
-    motion_ms: D(float, "The stage's time on this frame.") = 0.0
-    publish_ns: D(NonNegInt, "When the motion stage published it.") = 0
+        Meta(description="Share of Canny edge pixels; absent unless the stage computes it."),
+    ] = None
+    motion_ms: Annotated[float, Meta(description="The stage's time on this frame.")] = 0.0
+    publish_ns: Annotated[NonNegInt, Meta(description="When the motion stage published it.")] = 0
 
 
 TrackState = Literal["tracked", "lost"]
 
 
 class Track(Struct, kw_only=True, omit_defaults=True):
-    track_id: D(NonNegInt, "Unique per camera and tracker run; never reused.")
+    track_id: Annotated[NonNegInt, Meta(description="Unique per camera and tracker run; never reused.")]
     class_id: NonNegInt
     label: Label
     score: float
     box: Box
     velocity: Annotated[list[float], Meta(min_length=2, max_length=2, description="Box-centre velocity in px/s.")]
-    age_s: D(float, "Seconds since the object was first seen.")
-    hits: D(NonNegInt, "Frames in which a detection matched this track.")
-    state: D(TrackState, "'lost': not matched in this frame; the box is predicted.")
+    age_s: Annotated[float, Meta(description="Seconds since the object was first seen.")]
+    hits: Annotated[NonNegInt, Meta(description="Frames in which a detection matched this track.")]
+    state: Annotated[TrackState, Meta(description="'lost': not matched in this frame; the box is predicted.")]
     position_m: PositionM = None
     size_m: SizeM = None
     position_frame: PositionFrame = ""
     depth_confidence: DepthConfidence = 0.0
-    velocity_m: D(Vec3 | None, "Velocity in m/s in ``position_frame``; absent until seen twice in 3D.") = None
-    object_id: D(int, "Cross-camera object: several cameras' tracks of one object share it (-1: no 3D).") = -1
+    velocity_m: Annotated[
+        Vec3 | None, Meta(description="Velocity in m/s in ``position_frame``; absent until seen twice in 3D.")
+    ] = None
+    object_id: Annotated[
+        int, Meta(description="Cross-camera object: several cameras' tracks of one object share it (-1: no 3D).")
+    ] = -1
 
 
 class Tracks(FrameResult, kw_only=True):
     """The confirmed tracks after one frame's detections were applied."""
 
-    detections_publish_ns: D(NonNegInt, "``Detections.publish_ns`` of the input, for per-stage latency.")
+    detections_publish_ns: Annotated[
+        NonNegInt, Meta(description="``Detections.publish_ns`` of the input, for per-stage latency.")
+    ]
     tracking_ms: float
     publish_ns: NonNegInt
-    frame_read_ns: D(NonNegInt, "``Frame.read_ns`` of the input (0: use stamp_ns).") = 0
+    frame_read_ns: Annotated[NonNegInt, Meta(description="``Frame.read_ns`` of the input (0: use stamp_ns).")] = 0
     tracks: Annotated[list[Track], Meta(max_length=MAX_OBJECTS)]
 
 
@@ -242,7 +262,9 @@ class TrackEvent(Message, kw_only=True):
     """An object's lifecycle: one ``new``, rate-limited ``update``s, one ``end``."""
 
     camera_id: Name
-    event_id: D(NonNegInt, "Rises by one per event of a tracker run; a gap means a lost event.")
+    event_id: Annotated[
+        NonNegInt, Meta(description="Rises by one per event of a tracker run; a gap means a lost event.")
+    ]
     tracker: Annotated[
         str,
         Meta(
@@ -265,11 +287,17 @@ class TrackEvent(Message, kw_only=True):
     best_seq: NonNegInt
     publish_ns: NonNegInt
     thumbnail_jpeg: Annotated[bytes, Meta(max_length=MAX_THUMBNAIL_BYTES)] = b""
-    object_id: D(int, "Cross-camera object id, where cameras share a base frame (-1: no 3D).") = -1
-    cameras: D(
+    object_id: Annotated[
+        int, Meta(description="Cross-camera object id, where cameras share a base frame (-1: no 3D).")
+    ] = -1
+    cameras: Annotated[
         Annotated[list[Name], Meta(max_length=64)],
-        "Every camera that saw the object, first one first (several where overlapping cameras saw one object).",
-    ) = []
+        Meta(
+            description=(
+                "Every camera that saw the object, first one first (several where overlapping cameras saw one object)."
+            )
+        ),
+    ] = []
     position_m: PositionM = None
     position_frame: PositionFrame = ""
 
@@ -278,13 +306,19 @@ class Credit(Message, kw_only=True):
     """Lossless flow control, consumer → camera. See docs/protocol.md, "Credits"."""
 
     camera_id: Name
-    consumer: D(Name, "Stable id of the consumer instance; frames for it carry it as ``assignee``.")
+    consumer: Annotated[
+        Name, Meta(description="Stable id of the consumer instance; frames for it carry it as ``assignee``.")
+    ]
     free: Annotated[
         int,
         Meta(ge=0, le=1024, description=("Frames the consumer can take now, beyond those it holds or is processing.")),
     ]
-    stream: D(OptionalName, 'The camera run that ``received`` counts ("" before the first frame).') = ""
-    received: D(NonNegInt, "Frames of ``stream`` assigned to this consumer that it has received so far.") = 0
+    stream: Annotated[
+        OptionalName, Meta(description='The camera run that ``received`` counts ("" before the first frame).')
+    ] = ""
+    received: Annotated[
+        NonNegInt, Meta(description="Frames of ``stream`` assigned to this consumer that it has received so far.")
+    ] = 0
     done: Annotated[
         list[int], Meta(max_length=1024, description="Recently finished seqs (idempotent acknowledgements).")
     ] = []
@@ -303,17 +337,28 @@ class Ack(Message, kw_only=True):
     second; every field is a state. See docs/protocol.md, "Exactly once"."""
 
     camera_id: Name
-    stream: D(Name, "The camera run the watermarks are about.")
-    tracker_run: D(
+    stream: Annotated[Name, Meta(description="The camera run the watermarks are about.")]
+    tracker_run: Annotated[
         Name,
-        "Changes on every tracker start: a new run restored a checkpoint and"
-        " needs the detections after ``retired_below`` again.",
-    )
-    retired_below: D(
-        NonNegInt, "Every seq below this is in the tracker's last checkpoint: the camera may forget those frames."
-    )
-    applied_below: D(NonNegInt, "Every seq below this is applied (tracks published); the tracker waits for this one.")
-    ended: D(bool, "The tracker has ended this run's tracks after its end of stream, and checkpointed that.") = False
+        Meta(
+            description="Changes on every tracker start: a new run restored a checkpoint and"
+            " needs the detections after ``retired_below`` again."
+        ),
+    ]
+    retired_below: Annotated[
+        NonNegInt,
+        Meta(
+            description="Every seq below this is in the tracker's last checkpoint: the camera may forget those frames."
+        ),
+    ]
+    applied_below: Annotated[
+        NonNegInt,
+        Meta(description="Every seq below this is applied (tracks published); the tracker waits for this one."),
+    ]
+    ended: Annotated[
+        bool,
+        Meta(description="The tracker has ended this run's tracks after its end of stream, and checkpointed that."),
+    ] = False
 
 
 DepthEncoding = Literal["16UC1", "32FC1"]
@@ -325,13 +370,15 @@ class DepthFrame(Message, kw_only=True):
     Values are z along the optical axis; 0 (or NaN) is no reading."""
 
     camera_id: Name
-    seq: D(NonNegInt, "The seq of its colour frame.")
-    stamp_ns: D(NonNegInt, "The stamp of its colour frame.")
-    stream: D(OptionalName, "The camera run of its colour frame.") = ""
+    seq: Annotated[NonNegInt, Meta(description="The seq of its colour frame.")]
+    stamp_ns: Annotated[NonNegInt, Meta(description="The stamp of its colour frame.")]
+    stream: Annotated[OptionalName, Meta(description="The camera run of its colour frame.")] = ""
     width: Dimension
     height: Dimension
-    encoding: D(DepthEncoding, "``16UC1``: millimetres, uint16; ``32FC1``: metres, float32 (little-endian).")
-    data: D(memoryview, "Pixels row-major, no padding.")
+    encoding: Annotated[
+        DepthEncoding, Meta(description="``16UC1``: millimetres, uint16; ``32FC1``: metres, float32 (little-endian).")
+    ]
+    data: Annotated[memoryview, Meta(description="Pixels row-major, no padding.")]
     publish_ns: NonNegInt = 0
 
 
@@ -347,18 +394,24 @@ class CameraInfo(Message, kw_only=True):
     fy: Annotated[float, Meta(gt=0)]
     cx: float
     cy: float
-    distortion_model: D(
+    distortion_model: Annotated[
         Literal["none", "plumb_bob", "rational_polynomial"],
-        "``plumb_bob``: k1 k2 p1 p2 k3; ``rational_polynomial``: k1 k2 p1 p2 k3 k4 k5 k6.",
-    ) = "none"
-    d: D(Annotated[list[float], Meta(max_length=8)], "Distortion coefficients, OpenCV's order.") = []
-    frame_id: D(FrameId, "The optical frame (x right, y down, z forward) of the image.") = ""
-    base_frame_id: D(FrameId, "The frame ``base_from_optical`` maps into; empty: no extrinsics.") = ""
-    base_from_optical: D(
+        Meta(description="``plumb_bob``: k1 k2 p1 p2 k3; ``rational_polynomial``: k1 k2 p1 p2 k3 k4 k5 k6."),
+    ] = "none"
+    d: Annotated[
+        Annotated[list[float], Meta(max_length=8)], Meta(description="Distortion coefficients, OpenCV's order.")
+    ] = []
+    frame_id: Annotated[FrameId, Meta(description="The optical frame (x right, y down, z forward) of the image.")] = ""
+    base_frame_id: Annotated[
+        FrameId, Meta(description="The frame ``base_from_optical`` maps into; empty: no extrinsics.")
+    ] = ""
+    base_from_optical: Annotated[
         Annotated[list[float], Meta(max_length=7)],
-        "Pose of the optical frame in"
-        " the base frame, x y z qx qy qz qw (as tf2 static_transform_publisher); empty: none.",
-    ) = []
+        Meta(
+            description="Pose of the optical frame in"
+            " the base frame, x y z qx qy qz qw (as tf2 static_transform_publisher); empty: none."
+        ),
+    ] = []
 
     @classmethod
     def of(cls, camera_id: str, stamp_ns: int, intr, frame_id: str, transform=None) -> CameraInfo:
@@ -385,8 +438,9 @@ MAX_STATUS_ENTRIES = 16384
 """Counters or gauges in one Status (a tracker keeps some per camera and label); info: 1024."""
 MAX_INFO_ENTRIES = 1024
 MAX_INFO_CHARS = 1024
+InfoValue = Annotated[str, Meta(pattern=PRINTABLE_PATTERN, max_length=MAX_INFO_CHARS)]
 """Longer info values, and entries beyond the caps, are cut by ``shared.service`` before sending."""
-StatusKey = Printable(256)
+StatusKey = Annotated[str, Meta(pattern=PRINTABLE_PATTERN, max_length=256)]
 """Counter, gauge and info names: they may embed a camera id and a label (``unique.cam0.cell phone``)."""
 ServiceKind = Literal["camera", "detector", "tracker", "monitor", "router", "tool", "motion", "bridge"]
 ServiceState = Literal["starting", "ready", "end_of_stream", "stopping", "error"]
@@ -397,7 +451,7 @@ class Status(Message, kw_only=True):
 
     service: ServiceKind
     instance: Name
-    host: Printable(255)
+    host: Printable255
     pid: int
     state: ServiceState
     started_ns: NonNegInt
@@ -405,7 +459,7 @@ class Status(Message, kw_only=True):
     counters: Annotated[dict[StatusKey, int], Meta(max_length=MAX_STATUS_ENTRIES)] = {}
     gauges: Annotated[dict[StatusKey, float], Meta(max_length=MAX_STATUS_ENTRIES)] = {}
     info: Annotated[
-        dict[StatusKey, Printable(MAX_INFO_CHARS)],
+        dict[StatusKey, InfoValue],
         Meta(
             max_length=MAX_INFO_ENTRIES,
             description=("Free-form details: camera ids, model name, last error, end-of-stream seq."),

@@ -25,42 +25,38 @@ class UsageError(Exception):
     """Bad flag, setting, model or source: one line on stderr, exit code 2, no traceback."""
 
 
-def _desc(text: str, **meta) -> Meta:
-    return Meta(description=text, **meta)
-
-
-def doc(tp, text: str, **meta):
-    """``Annotated[tp, Meta(description=text)]``: a settings field with its help text."""
-    return Annotated[tp, _desc(text, **meta)]
-
-
 SHORT_FLAGS = {"connect": "-e", "listen": "-l", "zenoh_mode": "-m", "config": "-c"}
 
 
 class CommonSettings(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     """Options every service shares: key prefix and the Zenoh session."""
 
-    prefix: doc(str, "key-expression prefix; deployments with different prefixes never mix") = "vm"
-    instance: doc(str, "instance name of this service (default: <service>-<host>-<pid>)") = ""
-    connect: doc(list[str], "Zenoh endpoints to connect to, e.g. tcp/127.0.0.1:7447") = []
-    listen: doc(list[str], "Zenoh endpoints to listen on, e.g. tcp/127.0.0.1:7447") = []
-    zenoh_mode: doc(Literal["peer", "client", "router"], "Zenoh session mode") = "peer"
-    config: doc(str, "Zenoh configuration file (JSON5), applied before the other flags") = ""
-    multicast_scouting: doc(
-        bool | None, "Zenoh multicast scouting (default: off, unless --public or a --config file says otherwise)"
-    ) = None
-    public: doc(
+    prefix: Annotated[str, Meta(description="key-expression prefix; deployments with different prefixes never mix")] = (
+        "vm"
+    )
+    instance: Annotated[str, Meta(description="instance name of this service (default: <service>-<host>-<pid>)")] = ""
+    connect: Annotated[list[str], Meta(description="Zenoh endpoints to connect to, e.g. tcp/127.0.0.1:7447")] = []
+    listen: Annotated[list[str], Meta(description="Zenoh endpoints to listen on, e.g. tcp/127.0.0.1:7447")] = []
+    zenoh_mode: Annotated[Literal["peer", "client", "router"], Meta(description="Zenoh session mode")] = "peer"
+    config: Annotated[str, Meta(description="Zenoh configuration file (JSON5), applied before the other flags")] = ""
+    multicast_scouting: Annotated[
+        bool | None,
+        Meta(description="Zenoh multicast scouting (default: off, unless --public or a --config file says otherwise)"),
+    ] = None
+    public: Annotated[
         bool,
-        "Zenoh's own defaults: listen on every interface and scout by multicast"
-        " (default: loopback, plus the address that reaches a --connect host)",
-    ) = False
-    cfg: doc(list[str], "raw Zenoh config entries KEY:VALUE (VALUE is JSON5), repeatable") = []
-    shm: doc(bool, "Zenoh shared memory between processes on one host") = True
-    tls_root_ca: doc(str, "CA certificate (PEM) that signs the peers' certificates") = ""
-    tls_cert: doc(str, "this service's TLS certificate (PEM), for mutual TLS") = ""
-    tls_key: doc(str, "this service's TLS private key (PEM), for mutual TLS") = ""
-    max_payload_mb: doc(float, "reject incoming messages larger than this", gt=0) = 32.0
-    log_level: doc(Literal["debug", "info", "warning", "error"], "log level") = "info"
+        Meta(
+            description="Zenoh's own defaults: listen on every interface and scout by multicast"
+            " (default: loopback, plus the address that reaches a --connect host)"
+        ),
+    ] = False
+    cfg: Annotated[list[str], Meta(description="raw Zenoh config entries KEY:VALUE (VALUE is JSON5), repeatable")] = []
+    shm: Annotated[bool, Meta(description="Zenoh shared memory between processes on one host")] = True
+    tls_root_ca: Annotated[str, Meta(description="CA certificate (PEM) that signs the peers' certificates")] = ""
+    tls_cert: Annotated[str, Meta(description="this service's TLS certificate (PEM), for mutual TLS")] = ""
+    tls_key: Annotated[str, Meta(description="this service's TLS private key (PEM), for mutual TLS")] = ""
+    max_payload_mb: Annotated[float, Meta(description="reject incoming messages larger than this", gt=0)] = 32.0
+    log_level: Annotated[Literal["debug", "info", "warning", "error"], Meta(description="log level")] = "info"
 
 
 def _hints(cls) -> dict[str, Any]:

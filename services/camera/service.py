@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import secrets
 import time
-from typing import Literal
+from typing import Annotated, Literal
 
 import cv2
 import msgspec
 import numpy as np
 import zenoh
+from msgspec import Meta
 
 from services.camera.lossless import EXIT_NO_CONSUMER, LosslessSender, ResumeState
 from services.camera.rgbd_publish import RGBDPublisher
@@ -28,68 +29,94 @@ from shared import assets, keys
 from shared import messages as m
 from shared.rates import RateWindow
 from shared.service import Service, serve
-from shared.settings import CommonSettings, UsageError, add_flags, doc, load
+from shared.settings import CommonSettings, UsageError, add_flags, load
 
 
 class CameraSettings(CommonSettings, kw_only=True, forbid_unknown_fields=True):
-    camera_id: doc(str, "camera id, the <camera> chunk of its keys") = "cam0"
-    source: doc(
+    camera_id: Annotated[str, Meta(description="camera id, the <camera> chunk of its keys")] = "cam0"
+    source: Annotated[
         str,
-        "video file, image folder, webcam (0, /dev/video0), rtsp:// or http:// URL,"
-        " 'synthetic[:WxH]', or 'demo' (the demo video)",
-    ) = "demo"
-    assets: doc(str, "assets folder (models/, videos/) used instead of the download cache") = ""
-    fps: doc(
+        Meta(
+            description="video file, image folder, webcam (0, /dev/video0), rtsp:// or http:// URL,"
+            " 'synthetic[:WxH]', or 'demo' (the demo video)"
+        ),
+    ] = "demo"
+    assets: Annotated[str, Meta(description="assets folder (models/, videos/) used instead of the download cache")] = ""
+    fps: Annotated[
         float | None,
-        "publish rate; default: the source's own in live flow, as fast as"
-        " credits allow in lossless flow (also --fps 0)",
-    ) = None
-    flow: doc(
+        Meta(
+            description="publish rate; default: the source's own in live flow, as fast as"
+            " credits allow in lossless flow (also --fps 0)"
+        ),
+    ] = None
+    flow: Annotated[
         Literal["live", "lossless"],
-        "live: paced, consumers take the newest frame; lossless: every frame processed once, paced by consumer credits",
-    ) = "live"
-    loop: doc(bool, "start files and folders again at their end") = True
-    resize: doc(str, "resize frames to WxH before publishing (empty: keep)") = ""
-    encoding: doc(Literal["bgr8", "jpeg"], "frame encoding on the wire") = "bgr8"
-    jpeg_quality: doc(int, "JPEG quality when --encoding jpeg", ge=1, le=100) = 90
-    start_frame: doc(int, "first frame of a file or folder to publish", ge=0) = 0
-    end_frame: doc(int, "stop before this frame of a file or folder (-1: its end)", ge=-1) = -1
-    max_frames: doc(int, "stop after publishing this many frames (0: no limit)", ge=0) = 0
-    credit_timeout_s: doc(float, "forget a consumer whose credits stop for this long", gt=0) = 2.0
-    frame_deadline_s: doc(
+        Meta(
+            description=(
+                "live: paced, consumers take the newest frame; lossless: every frame processed once, paced"
+                " by consumer credits"
+            )
+        ),
+    ] = "live"
+    loop: Annotated[bool, Meta(description="start files and folders again at their end")] = True
+    resize: Annotated[str, Meta(description="resize frames to WxH before publishing (empty: keep)")] = ""
+    encoding: Annotated[Literal["bgr8", "jpeg"], Meta(description="frame encoding on the wire")] = "bgr8"
+    jpeg_quality: Annotated[int, Meta(description="JPEG quality when --encoding jpeg", ge=1, le=100)] = 90
+    start_frame: Annotated[int, Meta(description="first frame of a file or folder to publish", ge=0)] = 0
+    end_frame: Annotated[int, Meta(description="stop before this frame of a file or folder (-1: its end)", ge=-1)] = -1
+    max_frames: Annotated[int, Meta(description="stop after publishing this many frames (0: no limit)", ge=0)] = 0
+    credit_timeout_s: Annotated[float, Meta(description="forget a consumer whose credits stop for this long", gt=0)] = (
+        2.0
+    )
+    frame_deadline_s: Annotated[
         float,
-        "lossless: hand a frame to another consumer when it is not done"
-        " within this long, or 5x the consumer's service time if longer",
-        gt=0,
-    ) = 2.0
-    no_consumer_timeout_s: doc(
-        float, "lossless: give up (exit 3) when no detector takes frames for this long", gt=0
-    ) = 60.0
-    retire_on: doc(
+        Meta(
+            description="lossless: hand a frame to another consumer when it is not done"
+            " within this long, or 5x the consumer's service time if longer",
+            gt=0,
+        ),
+    ] = 2.0
+    no_consumer_timeout_s: Annotated[
+        float, Meta(description="lossless: give up (exit 3) when no detector takes frames for this long", gt=0)
+    ] = 60.0
+    retire_on: Annotated[
         Literal["auto", "tracker", "detector"],
-        "lossless: what frees a frame: the"
-        " tracker's acknowledgement, a detector's done, or (auto) the tracker's once one"
-        " is seen",
-    ) = "auto"
-    state_dir: doc(
-        str, "lossless: keep the run's position here, so that a restarted camera resumes it ('' for none)"
-    ) = ""
-    end_wait_s: doc(
-        float, "lossless: after the end of stream, wait this long at most for the tracker to end the run's tracks", gt=0
-    ) = 30.0
-    reconnect_max_s: doc(float, "longest wait between reconnects of a stream", gt=0) = 10.0
-    camera_info: doc(
-        str | dict[str, float | str | list[float]],
-        "intrinsics published on camera_info:"
-        " 'fx fy cx cy [k1 k2 p1 p2 [k3 [k4 k5 k6]]]', or a table/JSON with fx, fy, cx, cy,"
-        " distortion_model, d, width, height (default: the source's own, if any)",
-    ) = ""
-    extrinsics: doc(
+        Meta(
+            description="lossless: what frees a frame: the"
+            " tracker's acknowledgement, a detector's done, or (auto) the tracker's once one"
+            " is seen"
+        ),
+    ] = "auto"
+    state_dir: Annotated[
         str,
-        "the optical frame's pose in --base-frame, 'x y z qx qy qz qw' or"
-        " 'x y z roll pitch yaw' (as tf2 static_transform_publisher)",
-    ) = ""
-    base_frame: doc(str, "the frame --extrinsics map into") = "base_link"
+        Meta(description="lossless: keep the run's position here, so that a restarted camera resumes it ('' for none)"),
+    ] = ""
+    end_wait_s: Annotated[
+        float,
+        Meta(
+            description=(
+                "lossless: after the end of stream, wait this long at most for the tracker to end the run's tracks"
+            ),
+            gt=0,
+        ),
+    ] = 30.0
+    reconnect_max_s: Annotated[float, Meta(description="longest wait between reconnects of a stream", gt=0)] = 10.0
+    camera_info: Annotated[
+        str | dict[str, float | str | list[float]],
+        Meta(
+            description="intrinsics published on camera_info:"
+            " 'fx fy cx cy [k1 k2 p1 p2 [k3 [k4 k5 k6]]]', or a table/JSON with fx, fy, cx, cy,"
+            " distortion_model, d, width, height (default: the source's own, if any)"
+        ),
+    ] = ""
+    extrinsics: Annotated[
+        str,
+        Meta(
+            description="the optical frame's pose in --base-frame, 'x y z qx qy qz qw' or"
+            " 'x y z roll pitch yaw' (as tf2 static_transform_publisher)"
+        ),
+    ] = ""
+    base_frame: Annotated[str, Meta(description="the frame --extrinsics map into")] = "base_link"
 
 
 def validate(s: CameraSettings) -> None:

@@ -33,69 +33,101 @@ from shared.faults import fault
 from shared.handlers import LatestPerKey, ReplicaSet
 from shared.procs import usable_cpus
 from shared.service import Service, about_frame, serve
-from shared.settings import CommonSettings, UsageError, add_flags, doc, load
+from shared.settings import CommonSettings, UsageError, add_flags, load
 
 UnitFloat = Annotated[float, Meta(ge=0, le=1)]
 
 
 class DetectorSettings(CommonSettings, kw_only=True, forbid_unknown_fields=True):
-    model: doc(
-        str, "ONNX model (YOLOX, Ultralytics YOLOv8/11, or end-to-end); default: YOLOX-Nano from the asset cache"
-    ) = ""
-    assets: doc(str, "assets folder (models/, videos/) used instead of the download cache") = ""
-    labels: doc(str, "labels file, one name a line, when the model has none") = ""
-    score: doc(UnitFloat | None, "score threshold (default: the model family's: YOLOX 0.3, Ultralytics 0.25)") = None
-    iou: doc(UnitFloat | None, "NMS IoU threshold (default: the model family's: YOLOX 0.45, Ultralytics 0.7)") = None
-    per_class_nms: doc(
+    model: Annotated[
+        str,
+        Meta(
+            description=(
+                "ONNX model (YOLOX, Ultralytics YOLOv8/11, or end-to-end); default: YOLOX-Nano from the asset cache"
+            )
+        ),
+    ] = ""
+    assets: Annotated[str, Meta(description="assets folder (models/, videos/) used instead of the download cache")] = ""
+    labels: Annotated[str, Meta(description="labels file, one name a line, when the model has none")] = ""
+    score: Annotated[
+        UnitFloat | None, Meta(description="score threshold (default: the model family's: YOLOX 0.3, Ultralytics 0.25)")
+    ] = None
+    iou: Annotated[
+        UnitFloat | None,
+        Meta(description="NMS IoU threshold (default: the model family's: YOLOX 0.45, Ultralytics 0.7)"),
+    ] = None
+    per_class_nms: Annotated[
         bool | None,
-        "NMS per class instead of class-agnostic (default: the model family's: YOLOX agnostic, Ultralytics per class)",
-    ) = None
-    max_det: doc(int, "most detections per frame", ge=1) = 300
-    classes: doc(list[str], "keep only these class names (comma-separated)") = []
-    threads: doc(
+        Meta(
+            description=(
+                "NMS per class instead of class-agnostic (default: the model family's: YOLOX agnostic,"
+                " Ultralytics per class)"
+            )
+        ),
+    ] = None
+    max_det: Annotated[int, Meta(description="most detections per frame", ge=1)] = 300
+    classes: Annotated[list[str], Meta(description="keep only these class names (comma-separated)")] = []
+    threads: Annotated[
         int,
-        "onnxruntime intra-op threads per worker (0: onnxruntime's default with"
-        " one worker, else the cores shared among the workers)",
-        ge=0,
-        le=256,
-    ) = 0
-    workers: doc(
+        Meta(
+            description="onnxruntime intra-op threads per worker (0: onnxruntime's default with"
+            " one worker, else the cores shared among the workers)",
+            ge=0,
+            le=256,
+        ),
+    ] = 0
+    workers: Annotated[
         int,
-        "frames detected at once, each in its own thread on the one model (0: lossless one per core, up to 8; live 1)",
-        ge=0,
-        le=64,
-    ) = 0
-    providers: doc(list[str], "onnxruntime execution providers, in order (default: CPU)") = []
-    spinning: doc(bool, "let onnxruntime's idle threads busy-wait (faster alone, slower on shared cores)") = True
-    flow: doc(Literal["live", "lossless"], "live: newest frame wins; lossless: credits") = "live"
-    cameras: doc(list[str], "camera ids to serve (default: all)") = []
-    window: doc(int, "lossless: frames asked for ahead", ge=1, le=64) = DEFAULT_WINDOW
-    credit_interval_s: doc(float, "lossless: credit refresh period", gt=0) = 0.25
-    motion_gate: doc(
-        bool,
-        "live: infer only frames with motion (vm/<cam>/motion), an active track,"
-        " or at the keep-alive rate; see services/detector/motion_gate.py",
-    ) = False
-    keepalive_fps: doc(float, "--motion-gate: inferences a second on a still scene", ge=0) = 1.0
-    motion_hold_s: doc(
-        float,
-        "--motion-gate: infer every frame this long after a track or a confident"
-        " detection (at least the tracker's lost buffer)",
-        ge=0,
-    ) = 1.5
-    motion_wait_s: doc(
-        float, "--motion-gate: longest wait for a frame's Motion before inferring anyway", ge=0, le=1
-    ) = 0.05
-    extrinsics: doc(
-        list[str],
-        "3D: a camera's optical frame in the base frame, 'CAM=x y z qx qy qz qw' or"
-        " 'CAM=x y z roll pitch yaw' (as tf2 static_transform_publisher; no CAM=: every"
-        " camera); default: the extrinsics in the camera's camera_info",
-    ) = []
-    base_frame: doc(str, "3D: the frame --extrinsics map into") = "base_link"
-    depth_tolerance_ms: doc(float, "3D: pair depth with a frame this close in time (0: half a frame period)", ge=0) = (
-        0.0
+        Meta(
+            description=(
+                "frames detected at once, each in its own thread on the one model (0: lossless one per"
+                " core, up to 8; live 1)"
+            ),
+            ge=0,
+            le=64,
+        ),
+    ] = 0
+    providers: Annotated[list[str], Meta(description="onnxruntime execution providers, in order (default: CPU)")] = []
+    spinning: Annotated[
+        bool, Meta(description="let onnxruntime's idle threads busy-wait (faster alone, slower on shared cores)")
+    ] = True
+    flow: Annotated[Literal["live", "lossless"], Meta(description="live: newest frame wins; lossless: credits")] = (
+        "live"
     )
+    cameras: Annotated[list[str], Meta(description="camera ids to serve (default: all)")] = []
+    window: Annotated[int, Meta(description="lossless: frames asked for ahead", ge=1, le=64)] = DEFAULT_WINDOW
+    credit_interval_s: Annotated[float, Meta(description="lossless: credit refresh period", gt=0)] = 0.25
+    motion_gate: Annotated[
+        bool,
+        Meta(
+            description="live: infer only frames with motion (vm/<cam>/motion), an active track,"
+            " or at the keep-alive rate; see services/detector/motion_gate.py"
+        ),
+    ] = False
+    keepalive_fps: Annotated[float, Meta(description="--motion-gate: inferences a second on a still scene", ge=0)] = 1.0
+    motion_hold_s: Annotated[
+        float,
+        Meta(
+            description="--motion-gate: infer every frame this long after a track or a confident"
+            " detection (at least the tracker's lost buffer)",
+            ge=0,
+        ),
+    ] = 1.5
+    motion_wait_s: Annotated[
+        float, Meta(description="--motion-gate: longest wait for a frame's Motion before inferring anyway", ge=0, le=1)
+    ] = 0.05
+    extrinsics: Annotated[
+        list[str],
+        Meta(
+            description="3D: a camera's optical frame in the base frame, 'CAM=x y z qx qy qz qw' or"
+            " 'CAM=x y z roll pitch yaw' (as tf2 static_transform_publisher; no CAM=: every"
+            " camera); default: the extrinsics in the camera's camera_info"
+        ),
+    ] = []
+    base_frame: Annotated[str, Meta(description="3D: the frame --extrinsics map into")] = "base_link"
+    depth_tolerance_ms: Annotated[
+        float, Meta(description="3D: pair depth with a frame this close in time (0: half a frame period)", ge=0)
+    ] = 0.0
 
 
 def workers_for(s: DetectorSettings) -> int:

@@ -2,33 +2,55 @@
 
 from __future__ import annotations
 
-from shared.settings import CommonSettings, UsageError, doc
+from typing import Annotated
+
+from msgspec import Meta
+
+from shared.settings import CommonSettings, UsageError
 
 
 class MonitorSettings(CommonSettings, kw_only=True, forbid_unknown_fields=True):
-    http: doc(str, "web view, /metrics, /api/stats and /healthz at HOST:PORT ('' for none)") = "127.0.0.1:8080"
-    window_s: doc(float, "sliding window for rates and latency percentiles", gt=0) = 10.0
-    view_fps: doc(float, "rate of the annotated web view", gt=0, le=30) = 5.0
-    events_log: doc(str, "JSON Lines events log, rotated ('' for none)") = ""
-    events_log_max_mb: doc(float, "rotate the events log at this size", gt=0) = 10.0
-    recent_events: doc(int, "events kept for the web view", ge=1) = 100
-    summary_json: doc(str, "write the end-of-run summary here") = ""
-    exit_at_end: doc(bool, "exit once every finite camera's run is summarised") = False
-    end_timeout_s: doc(float, "after end of stream, wait this long at most for the last tracks", gt=0) = 30.0
-    dashboard: doc(bool | None, "terminal dashboard (default: on a TTY; else periodic log lines)") = None
-    stats_log_s: doc(float, "period of the stats log lines when there is no dashboard (0: none)", ge=0) = 5.0
+    http: Annotated[str, Meta(description="web view, /metrics, /api/stats and /healthz at HOST:PORT ('' for none)")] = (
+        "127.0.0.1:8080"
+    )
+    window_s: Annotated[float, Meta(description="sliding window for rates and latency percentiles", gt=0)] = 10.0
+    view_fps: Annotated[float, Meta(description="rate of the annotated web view", gt=0, le=30)] = 5.0
+    events_log: Annotated[str, Meta(description="JSON Lines events log, rotated ('' for none)")] = ""
+    events_log_max_mb: Annotated[float, Meta(description="rotate the events log at this size", gt=0)] = 10.0
+    recent_events: Annotated[int, Meta(description="events kept for the web view", ge=1)] = 100
+    summary_json: Annotated[str, Meta(description="write the end-of-run summary here")] = ""
+    exit_at_end: Annotated[bool, Meta(description="exit once every finite camera's run is summarised")] = False
+    end_timeout_s: Annotated[
+        float, Meta(description="after end of stream, wait this long at most for the last tracks", gt=0)
+    ] = 30.0
+    dashboard: Annotated[
+        bool | None, Meta(description="terminal dashboard (default: on a TTY; else periodic log lines)")
+    ] = None
+    stats_log_s: Annotated[
+        float, Meta(description="period of the stats log lines when there is no dashboard (0: none)", ge=0)
+    ] = 5.0
     # Bounds: what hostile but valid traffic can make the monitor keep; what is cut is counted.
-    max_cameras: doc(int, "cameras tracked at once; more are refused (cameras_refused)", ge=1) = 64
-    camera_ttl_s: doc(float, "a camera silent this long is forgotten (not before its run's summary)", gt=0) = 60.0
-    max_services: doc(int, "service instances tracked at once (services_refused)", ge=1) = 256
-    max_labels: doc(int, "distinct labels in /metrics and /api/stats; the rest are 'other'", ge=1) = 200
-    recent_events_mb: doc(float, "thumbnail bytes kept with the recent events", gt=0) = 8.0
-    max_thumbnail_kb: doc(float, "a larger event thumbnail is not kept (thumbnails_dropped)", gt=0) = 256.0
-    allowed_hosts: doc(
+    max_cameras: Annotated[
+        int, Meta(description="cameras tracked at once; more are refused (cameras_refused)", ge=1)
+    ] = 64
+    camera_ttl_s: Annotated[
+        float, Meta(description="a camera silent this long is forgotten (not before its run's summary)", gt=0)
+    ] = 60.0
+    max_services: Annotated[int, Meta(description="service instances tracked at once (services_refused)", ge=1)] = 256
+    max_labels: Annotated[
+        int, Meta(description="distinct labels in /metrics and /api/stats; the rest are 'other'", ge=1)
+    ] = 200
+    recent_events_mb: Annotated[float, Meta(description="thumbnail bytes kept with the recent events", gt=0)] = 8.0
+    max_thumbnail_kb: Annotated[
+        float, Meta(description="a larger event thumbnail is not kept (thumbnails_dropped)", gt=0)
+    ] = 256.0
+    allowed_hosts: Annotated[
         list[str],
-        "Host header names the web server answers besides loopback names, IP"
-        " addresses, its own address and host name (DNS-rebinding guard; '*': any)",
-    ) = []  # noqa: RUF012
+        Meta(
+            description="Host header names the web server answers besides loopback names, IP"
+            " addresses, its own address and host name (DNS-rebinding guard; '*': any)"
+        ),
+    ] = []  # noqa: RUF012
 
 
 def parse_http(address: str) -> tuple[str, int]:

@@ -10,11 +10,12 @@ from __future__ import annotations
 
 import time
 from collections import deque
-from typing import Literal
+from typing import Annotated, Literal
 
 import cv2
 import numpy as np
 import zenoh
+from msgspec import Meta
 
 from services.motion.core import MotionConfig, MotionDetector, parse_polygon
 from services.motion.filters import FilterChain, parse_chain
@@ -22,31 +23,48 @@ from shared import messages as m
 from shared.frames import frame_image
 from shared.handlers import LatestPerKey
 from shared.service import Service, about_frame, serve
-from shared.settings import CommonSettings, UsageError, add_flags, doc, load
+from shared.settings import CommonSettings, UsageError, add_flags, load
 
 
 class MotionSettings(CommonSettings, kw_only=True, forbid_unknown_fields=True):
-    cameras: doc(list[str], "camera ids to watch (default: all)") = []
-    width: doc(int, "processing width in pixels (the frame is downscaled to it)", ge=16, le=4096) = 160
-    blur: doc(int, "Gaussian blur kernel before the background model (odd)", ge=1, le=31) = 5
-    sensitivity: doc(
-        int, "1-100: a pixel moves when its grey level changes by more than 101 - sensitivity", ge=1, le=100
-    ) = 75
-    min_area: doc(float, "smallest moving region, as a fraction of the frame", ge=0, lt=1) = 0.001
-    alpha: doc(float, "background learning rate per frame", gt=0, le=1) = 0.05
-    dilate: doc(int, "3x3 dilation iterations joining the parts of one object", ge=0, le=20) = 2
-    background: doc(
+    cameras: Annotated[list[str], Meta(description="camera ids to watch (default: all)")] = []
+    width: Annotated[
+        int, Meta(description="processing width in pixels (the frame is downscaled to it)", ge=16, le=4096)
+    ] = 160
+    blur: Annotated[int, Meta(description="Gaussian blur kernel before the background model (odd)", ge=1, le=31)] = 5
+    sensitivity: Annotated[
+        int,
+        Meta(
+            description="1-100: a pixel moves when its grey level changes by more than 101 - sensitivity", ge=1, le=100
+        ),
+    ] = 75
+    min_area: Annotated[float, Meta(description="smallest moving region, as a fraction of the frame", ge=0, lt=1)] = (
+        0.001
+    )
+    alpha: Annotated[float, Meta(description="background learning rate per frame", gt=0, le=1)] = 0.05
+    dilate: Annotated[int, Meta(description="3x3 dilation iterations joining the parts of one object", ge=0, le=20)] = 2
+    background: Annotated[
         Literal["average", "mog2"],
-        "background model (average: running average with lighting compensation, measured in bench/motion.py)",
-    ) = "average"
-    mask: doc(list[str], "polygon to ignore, 'X:Y X:Y X:Y ...' in source pixels (repeatable)") = []
-    edges: doc(bool, "also report Canny edge density") = False
-    canny_low: doc(int, "Canny low threshold for the edge density", ge=0, le=1000) = 50
-    canny_high: doc(int, "Canny high threshold for the edge density", ge=0, le=1000) = 150
-    filters: doc(
+        Meta(
+            description=(
+                "background model (average: running average with lighting compensation, measured in bench/motion.py)"
+            )
+        ),
+    ] = "average"
+    mask: Annotated[
+        list[str], Meta(description="polygon to ignore, 'X:Y X:Y X:Y ...' in source pixels (repeatable)")
+    ] = []
+    edges: Annotated[bool, Meta(description="also report Canny edge density")] = False
+    canny_low: Annotated[int, Meta(description="Canny low threshold for the edge density", ge=0, le=1000)] = 50
+    canny_high: Annotated[int, Meta(description="Canny high threshold for the edge density", ge=0, le=1000)] = 150
+    filters: Annotated[
         list[str],
-        "classical chain published as mono8 on vm/<cam>/filtered, e.g. gray,blur:5,canny:50:150 (empty: none)",
-    ) = []
+        Meta(
+            description=(
+                "classical chain published as mono8 on vm/<cam>/filtered, e.g. gray,blur:5,canny:50:150 (empty: none)"
+            )
+        ),
+    ] = []
 
 
 def motion_config(s: MotionSettings) -> MotionConfig:

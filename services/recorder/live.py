@@ -11,27 +11,34 @@ only while some client watches an image channel.
 from __future__ import annotations
 
 import os
-from typing import Literal
+from typing import Annotated, Literal
 
 import foxglove
 import msgspec
 import zenoh
+from msgspec import Meta
 
 from services.recorder.convert import Images, Mirror
 from services.recorder.tap import Tap
 from shared import messages as m
 from shared.service import Service, serve
-from shared.settings import CommonSettings, UsageError, add_flags, doc, load
+from shared.settings import CommonSettings, UsageError, add_flags, load
 
 
 class FoxgloveSettings(CommonSettings, kw_only=True, forbid_unknown_fields=True):
-    host: doc(str, "address the WebSocket server binds to") = "127.0.0.1"
-    port: doc(int, "WebSocket port (0: any free one, logged)", ge=0, le=65535) = 8765
-    keys: doc(list[str], "key expressions to serve (default: <prefix>/**)") = []  # noqa: RUF012
-    images: doc(Images, "frames as served: raw, jpeg (smaller, for remote viewers) or none") = "jpeg"
-    jpeg_quality: doc(int, "JPEG quality for --images jpeg", ge=1, le=100) = 80
-    queue: doc(int, "messages waiting for conversion before new ones are dropped (counted)", ge=1) = 64
-    ros_distro: doc(Literal["humble", "jazzy", "kilted", "rolling"], "ROS 2 message definitions") = "jazzy"
+    host: Annotated[str, Meta(description="address the WebSocket server binds to")] = "127.0.0.1"
+    port: Annotated[int, Meta(description="WebSocket port (0: any free one, logged)", ge=0, le=65535)] = 8765
+    keys: Annotated[list[str], Meta(description="key expressions to serve (default: <prefix>/**)")] = []  # noqa: RUF012
+    images: Annotated[Images, Meta(description="frames as served: raw, jpeg (smaller, for remote viewers) or none")] = (
+        "jpeg"
+    )
+    jpeg_quality: Annotated[int, Meta(description="JPEG quality for --images jpeg", ge=1, le=100)] = 80
+    queue: Annotated[
+        int, Meta(description="messages waiting for conversion before new ones are dropped (counted)", ge=1)
+    ] = 64
+    ros_distro: Annotated[
+        Literal["humble", "jazzy", "kilted", "rolling"], Meta(description="ROS 2 message definitions")
+    ] = "jazzy"
 
 
 class LiveMirror(Mirror):

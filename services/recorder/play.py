@@ -11,23 +11,25 @@ from __future__ import annotations
 
 import os
 import time
+from typing import Annotated
 
 import msgspec
 import zenoh
+from msgspec import Meta
 
 from services.recorder.convert import META_ENCODING
 from services.sources.mcap_reader import Recording
 from shared import messages as m
 from shared.service import Service, serve
-from shared.settings import CommonSettings, UsageError, add_flags, doc, load
+from shared.settings import CommonSettings, UsageError, add_flags, load
 
 
 class PlaySettings(CommonSettings, kw_only=True, forbid_unknown_fields=True):
-    recording: doc(str, "the recording: FILE.mcap or a folder of split files") = ""
-    keys: doc(list[str], "key expressions to republish (default: all recorded)") = []  # noqa: RUF012
-    rate: doc(float, "playback speed: 2 is twice as fast", gt=0) = 1.0
-    loop: doc(bool, "start again at the end") = False
-    start_s: doc(float, "skip this many seconds of the recording", ge=0) = 0.0
+    recording: Annotated[str, Meta(description="the recording: FILE.mcap or a folder of split files")] = ""
+    keys: Annotated[list[str], Meta(description="key expressions to republish (default: all recorded)")] = []  # noqa: RUF012
+    rate: Annotated[float, Meta(description="playback speed: 2 is twice as fast", gt=0)] = 1.0
+    loop: Annotated[bool, Meta(description="start again at the end")] = False
+    start_s: Annotated[float, Meta(description="skip this many seconds of the recording", ge=0)] = 0.0
 
 
 def exact_topics(rec: Recording, filters: list[str]) -> dict[str, str]:

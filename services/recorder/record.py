@@ -19,37 +19,47 @@ from __future__ import annotations
 import os
 import time
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 import foxglove
 import msgspec
 import zenoh
 from foxglove.mcap import MCAPCompression, MCAPWriteOptions
+from msgspec import Meta
 
 from services.recorder.convert import Images, Mirror, file_metadata
 from services.recorder.tap import Tap
 from shared.service import Service, serve
-from shared.settings import CommonSettings, UsageError, add_flags, doc, load
+from shared.settings import CommonSettings, UsageError, add_flags, load
 
 COMPRESSION = {"zstd": MCAPCompression.Zstd, "lz4": MCAPCompression.Lz4, "none": None}
 
 
 class RecordSettings(CommonSettings, kw_only=True, forbid_unknown_fields=True):
-    output: doc(str, "the MCAP file to write (OUT.mcap), or a folder for split files") = ""
-    keys: doc(list[str], "key expressions to record (default: <prefix>/**)") = []  # noqa: RUF012
-    duration: doc(float, "stop after this many seconds (0: until Ctrl-C)", ge=0) = 0.0
-    max_size: doc(float, "stop once the files hold this many MB (0: no limit)", ge=0) = 0.0
-    split_size: doc(float, "start a new file at this many MB (0: never)", ge=0) = 0.0
-    split_duration: doc(float, "start a new file after this many seconds (0: never)", ge=0) = 0.0
-    images: doc(
-        Images, "frames as recorded: raw (exact pixels), jpeg (raw frames JPEG-encoded once), none (no frames)"
-    ) = "jpeg"
-    jpeg_quality: doc(int, "JPEG quality for --images jpeg", ge=1, le=100) = 90
-    compression: doc(Literal["zstd", "lz4", "none"], "MCAP chunk compression") = "zstd"
-    chunk_kb: doc(int, "MCAP chunk size: what a crash can lose at most", ge=16) = 1024
-    queue: doc(int, "messages waiting for the writer before new ones are dropped (counted)", ge=1) = 512
-    ros_distro: doc(Literal["humble", "jazzy", "kilted", "rolling"], "ROS 2 message definitions") = "jazzy"
-    overwrite: doc(bool, "replace existing files") = False
+    output: Annotated[str, Meta(description="the MCAP file to write (OUT.mcap), or a folder for split files")] = ""
+    keys: Annotated[list[str], Meta(description="key expressions to record (default: <prefix>/**)")] = []  # noqa: RUF012
+    duration: Annotated[float, Meta(description="stop after this many seconds (0: until Ctrl-C)", ge=0)] = 0.0
+    max_size: Annotated[float, Meta(description="stop once the files hold this many MB (0: no limit)", ge=0)] = 0.0
+    split_size: Annotated[float, Meta(description="start a new file at this many MB (0: never)", ge=0)] = 0.0
+    split_duration: Annotated[float, Meta(description="start a new file after this many seconds (0: never)", ge=0)] = (
+        0.0
+    )
+    images: Annotated[
+        Images,
+        Meta(
+            description="frames as recorded: raw (exact pixels), jpeg (raw frames JPEG-encoded once), none (no frames)"
+        ),
+    ] = "jpeg"
+    jpeg_quality: Annotated[int, Meta(description="JPEG quality for --images jpeg", ge=1, le=100)] = 90
+    compression: Annotated[Literal["zstd", "lz4", "none"], Meta(description="MCAP chunk compression")] = "zstd"
+    chunk_kb: Annotated[int, Meta(description="MCAP chunk size: what a crash can lose at most", ge=16)] = 1024
+    queue: Annotated[
+        int, Meta(description="messages waiting for the writer before new ones are dropped (counted)", ge=1)
+    ] = 512
+    ros_distro: Annotated[
+        Literal["humble", "jazzy", "kilted", "rolling"], Meta(description="ROS 2 message definitions")
+    ] = "jazzy"
+    overwrite: Annotated[bool, Meta(description="replace existing files")] = False
 
 
 def split_paths(output: str, split: bool):

@@ -17,12 +17,13 @@ import queue
 import threading
 import time
 from dataclasses import dataclass
-from typing import Literal
+from typing import Annotated, Literal
 
 import cv2
 import msgspec
 import numpy as np
 import zenoh
+from msgspec import Meta
 
 from services.ros2 import wire
 from services.ros2.node import NodeConfig, RosNode, RosPublisher, default_domain
@@ -32,7 +33,7 @@ from shared import rosmsg
 from shared.frames import frame_image
 from shared.handlers import LatestPerKey
 from shared.service import Service, serve
-from shared.settings import CommonSettings, UsageError, add_flags, doc, load
+from shared.settings import CommonSettings, UsageError, add_flags, load
 from shared.zsession import check_endpoint, open_session
 
 TRACKS_FRESH_S = 1.0
@@ -40,49 +41,70 @@ TRACKS_FRESH_S = 1.0
 
 
 class Ros2Settings(CommonSettings, kw_only=True, forbid_unknown_fields=True):
-    multicast_scouting: doc(
+    multicast_scouting: Annotated[
         bool,
-        "Zenoh multicast scouting; off, as rmw_zenohd's sessions: give -e"
-        " for the robot (tcp/HOST:7447) and the pipeline",
-    ) = False
-    robot: doc(
+        Meta(
+            description="Zenoh multicast scouting; off, as rmw_zenohd's sessions: give -e"
+            " for the robot (tcp/HOST:7447) and the pipeline"
+        ),
+    ] = False
+    robot: Annotated[
         list[str],
-        "the robot's rmw_zenohd, e.g. tcp/ROBOT:7447: ROS traffic gets a Zenoh session"
-        " of its own there (empty: ROS on this session, whose -e must then reach the robot)",
-    ) = msgspec.field(default_factory=list)
-    robot_mode: doc(
+        Meta(
+            description="the robot's rmw_zenohd, e.g. tcp/ROBOT:7447: ROS traffic gets a Zenoh session"
+            " of its own there (empty: ROS on this session, whose -e must then reach the robot)"
+        ),
+    ] = msgspec.field(default_factory=list)
+    robot_mode: Annotated[
         Literal["client", "peer"],
-        "mode of the robot session: client (rmw_zenohd carries the"
-        " data; rmw_zenoh's nodes listen on localhost only) or peer (same host: straight to"
-        " the nodes)",
-    ) = "client"
-    cameras: doc(list[str], "cameras to bridge (default: every camera whose results appear)") = msgspec.field(
+        Meta(
+            description="mode of the robot session: client (rmw_zenohd carries the"
+            " data; rmw_zenoh's nodes listen on localhost only) or peer (same host: straight to"
+            " the nodes)"
+        ),
+    ] = "client"
+    cameras: Annotated[
+        list[str], Meta(description="cameras to bridge (default: every camera whose results appear)")
+    ] = msgspec.field(default_factory=list)
+    domain: Annotated[int | None, Meta(description="ROS domain id 0-232 (default: $ROS_DOMAIN_ID, else 0)")] = None
+    distro: Annotated[
+        Literal[wire.DISTROS],
+        Meta(description="the robot's ROS 2 distro: sets the type-hash field (humble: TypeHashNotSupported)"),
+    ] = "jazzy"
+    attachment: Annotated[
+        Literal[wire.ATTACHMENTS],
+        Meta(description="sample attachment: positional (rmw_zenoh today) or keyed (Humble <= 0.1.1, Jazzy <= 0.2.3)"),
+    ] = "positional"
+    scheme: Annotated[
+        Literal[wire.SCHEMES],
+        Meta(description="rmw_zenoh, or ros2dds for zenoh-bridge-ros2dds (bare topic keys, no attachment)"),
+    ] = "rmw_zenoh"
+    namespace: Annotated[str, Meta(description="ROS namespace of the node and its relative topics")] = "/"
+    node_name: Annotated[str, Meta(description="ROS node name")] = "visionmesh"
+    remap: Annotated[list[str], Meta(description="topic remapping /FROM:=/TO, repeatable")] = msgspec.field(
         default_factory=list
     )
-    domain: doc(int | None, "ROS domain id 0-232 (default: $ROS_DOMAIN_ID, else 0)") = None
-    distro: doc(
-        Literal[wire.DISTROS], "the robot's ROS 2 distro: sets the type-hash field (humble: TypeHashNotSupported)"
-    ) = "jazzy"
-    attachment: doc(
-        Literal[wire.ATTACHMENTS],
-        "sample attachment: positional (rmw_zenoh today) or keyed (Humble <= 0.1.1, Jazzy <= 0.2.3)",
-    ) = "positional"
-    scheme: doc(
-        Literal[wire.SCHEMES], "rmw_zenoh, or ros2dds for zenoh-bridge-ros2dds (bare topic keys, no attachment)"
-    ) = "rmw_zenoh"
-    namespace: doc(str, "ROS namespace of the node and its relative topics") = "/"
-    node_name: doc(str, "ROS node name") = "visionmesh"
-    remap: doc(list[str], "topic remapping /FROM:=/TO, repeatable") = msgspec.field(default_factory=list)
-    optical_frame: doc(str, "header frame_id; '{cam}' is the camera id (default: <cam>_optical_frame)") = ""
-    images: doc(bool, "offer /<cam>/image_raw and /<cam>/image_raw/compressed") = True
-    annotations: doc(bool, "offer /<cam>/annotations") = True
-    spatial: doc(
-        bool, "offer /<cam>/detections_3d, /<cam>/tracks_3d, /<cam>/camera_info and /tf_static (cameras with depth)"
-    ) = True
-    image_reliable: doc(bool, "image topics reliable (default: best effort, as sensor data)") = False
-    image_depth: doc(int, "image topics' keep-last depth", ge=1, le=1000) = 5
-    results_reliable: doc(bool, "detections, tracks and annotations reliable") = True
-    results_depth: doc(int, "detections, tracks and annotations keep-last depth", ge=1, le=1000) = 10
+    optical_frame: Annotated[
+        str, Meta(description="header frame_id; '{cam}' is the camera id (default: <cam>_optical_frame)")
+    ] = ""
+    images: Annotated[bool, Meta(description="offer /<cam>/image_raw and /<cam>/image_raw/compressed")] = True
+    annotations: Annotated[bool, Meta(description="offer /<cam>/annotations")] = True
+    spatial: Annotated[
+        bool,
+        Meta(
+            description=(
+                "offer /<cam>/detections_3d, /<cam>/tracks_3d, /<cam>/camera_info and /tf_static (cameras with depth)"
+            )
+        ),
+    ] = True
+    image_reliable: Annotated[
+        bool, Meta(description="image topics reliable (default: best effort, as sensor data)")
+    ] = False
+    image_depth: Annotated[int, Meta(description="image topics' keep-last depth", ge=1, le=1000)] = 5
+    results_reliable: Annotated[bool, Meta(description="detections, tracks and annotations reliable")] = True
+    results_depth: Annotated[
+        int, Meta(description="detections, tracks and annotations keep-last depth", ge=1, le=1000)
+    ] = 10
 
 
 @dataclass

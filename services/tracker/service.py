@@ -13,9 +13,10 @@ import secrets
 import threading
 import time
 from collections import deque
-from typing import Literal
+from typing import Annotated, Literal
 
 import zenoh
+from msgspec import Meta
 
 from services.tracker.byte_tracker import ByteTracker, TrackerConfig, warm
 from services.tracker.camera_state import CameraState
@@ -29,44 +30,66 @@ from services.tracker.thumbnails import ThumbnailFetcher
 from shared import messages as m
 from shared.rates import RateWindow
 from shared.service import Service, serve
-from shared.settings import CommonSettings, add_flags, doc, load
+from shared.settings import CommonSettings, add_flags, load
 
 
 class TrackerSettings(CommonSettings, kw_only=True, forbid_unknown_fields=True):
-    flow: doc(Literal["live", "lossless"], "lossless: wait for every seq, and acknowledge what is safe") = "live"
-    reorder_window_s: doc(float, "longest wait for a missing seq (live)", gt=0) = 0.3
-    lossless_window_s: doc(
-        float, "longest wait for a missing seq (lossless; the camera sends a missing frame again long before)", gt=0
-    ) = 30.0
-    reorder_max: doc(int, "most messages held for reordering", ge=1) = 256
-    history: doc(int, "events kept for the history queryable", ge=1) = 1000
-    update_interval_s: doc(float, "'update' events at most this often per object (0: none)", ge=0) = 5.0
-    update_score_delta: doc(float, "also an 'update' when the best score rises by this much", ge=0) = 0.05
-    thumbnails: doc(bool, "attach a JPEG crop of each object's best view to its events") = True
-    end_idle_s: doc(float, "after a camera's end of stream, end its tracks once idle this long", gt=0) = 1.0
-    state_dir: doc(
-        str,
-        "keep checkpoints and the event journal here, so that a restarted tracker"
-        " carries on where it was ('' for none)",
-    ) = ""
-    checkpoint_interval_s: doc(float, "lossless: checkpoint at most this often", gt=0) = 0.5
-    max_cameras: doc(int, "cameras tracked at once; more are refused and counted", ge=1) = 64
-    max_detections: doc(int, "detections per frame the tracker takes (the best); more are cut and counted", ge=1) = 300
-    camera_ttl_s: doc(float, "live: forget a camera silent for this long", gt=0) = 300.0
-    track_high: doc(float, "detections at or above this score start the first association", ge=0, le=1) = (
-        TrackerConfig.track_high
-    )
-    new_track: doc(float, "an unmatched detection needs this score to start a track", ge=0, le=1) = (
-        TrackerConfig.new_track
-    )
-    min_hits: doc(int, "hits before a track is confirmed (and its 'new' event sent)", ge=1) = TrackerConfig.min_hits
-    lost_buffer_s: doc(float, "seconds a lost track is kept before it ends", gt=0) = TrackerConfig.lost_buffer_s
-    fusion_tolerance_m: doc(
+    flow: Annotated[
+        Literal["live", "lossless"], Meta(description="lossless: wait for every seq, and acknowledge what is safe")
+    ] = "live"
+    reorder_window_s: Annotated[float, Meta(description="longest wait for a missing seq (live)", gt=0)] = 0.3
+    lossless_window_s: Annotated[
         float,
-        "3D: tracks of cameras in one base frame this close, with the same label"
-        " at the same time, are one object (counted once)",
-        ge=0,
-    ) = 0.5
+        Meta(
+            description="longest wait for a missing seq (lossless; the camera sends a missing frame again long before)",
+            gt=0,
+        ),
+    ] = 30.0
+    reorder_max: Annotated[int, Meta(description="most messages held for reordering", ge=1)] = 256
+    history: Annotated[int, Meta(description="events kept for the history queryable", ge=1)] = 1000
+    update_interval_s: Annotated[
+        float, Meta(description="'update' events at most this often per object (0: none)", ge=0)
+    ] = 5.0
+    update_score_delta: Annotated[
+        float, Meta(description="also an 'update' when the best score rises by this much", ge=0)
+    ] = 0.05
+    thumbnails: Annotated[bool, Meta(description="attach a JPEG crop of each object's best view to its events")] = True
+    end_idle_s: Annotated[
+        float, Meta(description="after a camera's end of stream, end its tracks once idle this long", gt=0)
+    ] = 1.0
+    state_dir: Annotated[
+        str,
+        Meta(
+            description="keep checkpoints and the event journal here, so that a restarted tracker"
+            " carries on where it was ('' for none)"
+        ),
+    ] = ""
+    checkpoint_interval_s: Annotated[float, Meta(description="lossless: checkpoint at most this often", gt=0)] = 0.5
+    max_cameras: Annotated[int, Meta(description="cameras tracked at once; more are refused and counted", ge=1)] = 64
+    max_detections: Annotated[
+        int, Meta(description="detections per frame the tracker takes (the best); more are cut and counted", ge=1)
+    ] = 300
+    camera_ttl_s: Annotated[float, Meta(description="live: forget a camera silent for this long", gt=0)] = 300.0
+    track_high: Annotated[
+        float, Meta(description="detections at or above this score start the first association", ge=0, le=1)
+    ] = TrackerConfig.track_high
+    new_track: Annotated[
+        float, Meta(description="an unmatched detection needs this score to start a track", ge=0, le=1)
+    ] = TrackerConfig.new_track
+    min_hits: Annotated[int, Meta(description="hits before a track is confirmed (and its 'new' event sent)", ge=1)] = (
+        TrackerConfig.min_hits
+    )
+    lost_buffer_s: Annotated[float, Meta(description="seconds a lost track is kept before it ends", gt=0)] = (
+        TrackerConfig.lost_buffer_s
+    )
+    fusion_tolerance_m: Annotated[
+        float,
+        Meta(
+            description="3D: tracks of cameras in one base frame this close, with the same label"
+            " at the same time, are one object (counted once)",
+            ge=0,
+        ),
+    ] = 0.5
 
 
 class TrackerService(TrackPublishing, Checkpointing):
