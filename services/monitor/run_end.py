@@ -4,6 +4,11 @@ their summary (``--summary-json``, ``--exit-at-end``).
 A mixin of Monitor (service.py), which owns ``s``, ``svc``, ``lock``, ``cameras``,
 ``tracker_counts``, ``end_seen_ns`` and ``summary_written``, and answers ``start`` and
 ``snapshot``.
+
+Objects are counted per fused object: an object seen by several cameras has one ``new`` and
+one ``end`` in all (the tracker's fusion rewrites the rest to updates), and they may be on two
+cameras (a handover). So a run is over when every camera's last frame is tracked and, over all
+cameras together, every ``new`` has its ``end``; the summary's ``objects`` says so.
 """
 
 from __future__ import annotations
@@ -43,16 +48,17 @@ class RunEnd:
                 return False
             now = time.time_ns()
             # Over once the last frame's tracks are in and every object's end event too.
-            return all(
-                self._run_over(c) or now - self.end_seen_ns[c.camera_id] > self.s.end_timeout_s * 1e9 for c in finite
-            )
+            timed_out = [now - self.end_seen_ns[c.camera_id] > self.s.end_timeout_s * 1e9 for c in finite]
+            if all(timed_out):
+                return True
+            ended = object_events(self.cameras.values())
+            return ended["without_end"] <= 0 and all(self._tracked(c) or t for c, t in zip(finite, timed_out))
 
-    def _run_over(self, cam: CameraStats) -> bool:
-        """The last frame is tracked (we saw its tracks, or the tracker says so: a monitor that
-        restarted late) and every object that got a ``new`` event got its ``end``."""
+    def _tracked(self, cam: CameraStats) -> bool:
+        """The last frame is tracked: we saw its tracks, or the tracker says so (a monitor that
+        restarted late)."""
         told = self.tracker_counts.get(cam.camera_id, {}).get("tracked", -1)
-        tracked = cam.finished() or told >= cam.end_of_stream_seq + 1
-        return tracked and cam.events.get("new", 0) <= cam.events.get("end", 0)
+        return cam.finished() or told >= cam.end_of_stream_seq + 1
 
     def write_summary(self) -> dict:
         """Print each camera's end-of-run summary, write it to ``--summary-json`` if set, return it."""
@@ -76,6 +82,9 @@ class RunEnd:
                 for cid, c in snap["cameras"].items()
             }
         }
+        with self.lock:
+            summary["objects"] = object_events(self.cameras.values())
+        summary["unique"] = unique_total(summary["cameras"].values())
         for cid, c in summary["cameras"].items():
             print(
                 f"summary {cid}: frames in {c['frames_in']}, detected {c['frames_detected']},"
@@ -83,6 +92,12 @@ class RunEnd:
                 f" e2e p50/p95/p99 ms {c['latency_ms'].get('tracks', {})}",
                 flush=True,
             )
+        objects = summary["objects"]
+        print(
+            f"summary: unique {summary['unique']} across cameras, objects new {objects['new']},"
+            f" end {objects['end']}, without an end {objects['without_end']}",
+            flush=True,
+        )
         if self.s.summary_json:
             with open(self.s.summary_json, "w") as f:
                 json.dump(summary, f, indent=2)
@@ -97,3 +112,21 @@ class RunEnd:
             sys.stdout.flush()
         else:
             self.svc.log.info("stats\n%s", text)
+
+
+def object_events(cameras) -> dict[str, int]:
+    """``new`` and ``end`` events of every camera together, and how many objects have no end
+    yet: each object (fused across cameras or not) has one of each, wherever they fell."""
+    new = sum(c.events.get("new", 0) for c in cameras)
+    end = sum(c.events.get("end", 0) for c in cameras)
+    return {"new": new, "end": end, "without_end": new - end}
+
+
+def unique_total(cameras) -> dict[str, int]:
+    """Unique objects per label over every camera: the tracker counts a fused object for the
+    camera that saw it first only, so the sum counts it once."""
+    total: dict[str, int] = {}
+    for c in cameras:
+        for label, n in c.get("unique", {}).items():
+            total[label] = total.get(label, 0) + n
+    return dict(sorted(total.items()))

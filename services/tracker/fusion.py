@@ -8,9 +8,12 @@ once. A track without a position is an object of its own: a pipeline without dep
 per-camera behaviour. Objects that were counted apart (their depth came late) are merged into
 the older one once they agree; what was counted is then counted once.
 
-Events are rewritten so that each object has one ``new`` and one ``end``: a second camera's
+Events are rewritten so that each object id has one ``new`` and one ``end``: a second camera's
 ``new`` and every ``end`` but the last become ``update``s, and every event names the object
-and all the cameras that have seen it.
+and all the cameras that have seen it. Two objects that were both announced and then merge
+keep one id from then on (the older one's); the other id still owes its ``end``, and takes
+the next ``end`` of any of the merged object's tracks but the last. An object of several
+tracks has at least as many track ends as ids it absorbed, plus one, so every id ends.
 """
 
 from __future__ import annotations
@@ -72,6 +75,8 @@ class _Object:
     cameras: list[str] = field(default_factory=list)
     announced: bool = False  # its 'new' went out
     counted: bool = False  # counted in unique_counts since the last reset()
+    owed_ends: list[tuple[int, tuple[str, ...]]] = field(default_factory=list)
+    """Announced ids merged into this object, with their cameras: each still owes an ``end``."""
 
 
 @dataclass(frozen=True)
@@ -164,15 +169,23 @@ class CameraFusion:
             kind = "update" if obj.announced else "new"
             obj.announced = True
         elif kind == "end":
-            obj.members.pop(key, None)
-            del self._of_track[key]
-            if obj.members:
-                kind = "update"
-            else:
-                del self._objects[oid]
-                if obj.counted:
-                    self._ended[(obj.owner, obj.class_id)] += 1
+            return self._end(obj, key)
         return FusedEvent(kind, oid, tuple(obj.cameras))
+
+    def _end(self, obj: _Object, key: tuple[str, int]) -> FusedEvent:
+        """A track of ``obj`` ended: the object's ``end`` if it was the last, else an absorbed
+        id's owed ``end``, else an ``update``."""
+        obj.members.pop(key, None)
+        del self._of_track[key]
+        if not obj.members:
+            del self._objects[obj.object_id]
+            if obj.counted:
+                self._ended[(obj.owner, obj.class_id)] += 1
+            return FusedEvent("end", obj.object_id, tuple(obj.cameras))
+        if obj.owed_ends:
+            gone_id, cameras = obj.owed_ends.pop(0)
+            return FusedEvent("end", gone_id, cameras)
+        return FusedEvent("update", obj.object_id, tuple(obj.cameras))
 
     def unique_counts(self) -> dict[tuple[str, int], int]:
         """Objects per (owning camera, class id) since start or the last reset()."""
@@ -230,8 +243,12 @@ class CameraFusion:
         return None
 
     def _merge(self, a: _Object, b: _Object) -> _Object:
-        """One object from two that turned out to be the same; the older one lives on."""
-        keep, gone = (a, b) if a.object_id < b.object_id else (b, a)
+        """One object from two that turned out to be the same. The announced one lives on (its
+        ``new`` named its id), the older of two; an announced id merged away owes its ``end``."""
+        keep, gone = (a, b) if (not a.announced, a.object_id) < (not b.announced, b.object_id) else (b, a)
+        if gone.announced:
+            keep.owed_ends.append((gone.object_id, tuple(gone.cameras)))
+        keep.owed_ends += gone.owed_ends
         for key, member in gone.members.items():
             self._join(keep, key, member)
         for cam in gone.cameras:
