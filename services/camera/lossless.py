@@ -30,20 +30,36 @@ MAX_UNRETIRED = 256
 
 
 class ResumeState:
-    """The durable part of a lossless camera run, in ``<state_dir>/camera-<id>.state``."""
+    """The durable part of a lossless camera run, in ``<state_dir>/camera-<id>.state``.
+
+    A file that cannot be trusted (damaged, or of a layout this version does not read) is moved
+    aside with its reason in its name and logged as an error; the camera then starts its run
+    afresh. ``note`` says so, for the camera's ``info["resume"]``."""
 
     def __init__(self, state_dir: str, camera_id: str, source: str):
         self.path = Path(state_dir) / f"camera-{camera_id}.state" if state_dir else None
         self.source = source
         self.saved: tuple[str, int] | None = None
+        self.note = ""
 
     def load(self) -> dict | None:
-        state = checkpoint.load(self.path) if self.path else None
+        if self.path is None:
+            return None
+        try:
+            state = checkpoint.load(self.path)
+            if state is not None and not _is_resume_state(state):
+                raise checkpoint.StateFileError("not a camera resume state")
+        except checkpoint.StateFileError as exc:
+            aside = checkpoint.move_aside(self.path, exc.reason)
+            self.note = f"corrupt: {exc.reason}; the run starts again at frame 0 (moved to {aside})"
+            log.error("camera resume state %s %s", self.path, self.note)
+            return None
         if not isinstance(state, dict) or state.get("source") != self.source:
             return None
         return state
 
     def save(self, stream: str, run_start_ns: int, retired_below: int) -> None:
+        """Raises ``checkpoint.StateDiskError`` where the state folder cannot take it."""
         if self.path is None or (stream, retired_below) == self.saved:
             return
         checkpoint.save(
@@ -53,8 +69,19 @@ class ResumeState:
         self.saved = (stream, retired_below)
 
     def clear(self) -> None:
-        if self.path is not None:
+        if self.path is None:
+            return
+        try:
             checkpoint.remove(self.path)
+        except checkpoint.StateDiskError as exc:  # the run is over: the next start will say so
+            log.error("%s (the finished run's resume state stays)", exc.message)
+
+
+def _is_resume_state(state: object) -> bool:
+    if not isinstance(state, dict):
+        return False
+    types = {"source": str, "stream": str, "run_start_ns": int, "retired_below": int}
+    return all(isinstance(state.get(k), t) for k, t in types.items())
 
 
 class LosslessSender:
@@ -107,7 +134,11 @@ class LosslessSender:
             self.ended = self.ended or (ack.ended and ack.retired_below >= self.camera.seq)
             self.svc.gauges["retired_below"] = self.ledger.retired_below
             self.cond.notify_all()
-        self.resume.save(self.camera.stream, self.camera.run_start_ns, self.ledger.retired_below)
+        try:
+            self.resume.save(self.camera.stream, self.camera.run_start_ns, self.ledger.retired_below)
+        except checkpoint.StateDiskError as exc:  # the position it promised to keep is not kept
+            self.svc.info["error"] = exc.message
+            self.svc.fatal(exc.message)
 
     def _on_token(self, sample: zenoh.Sample) -> None:
         try:

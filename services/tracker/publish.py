@@ -1,7 +1,7 @@
 """The tracker service's per-camera output: a frame's detections applied to its tracker, and
 its Tracks and TrackEvents published.
 
-A mixin of TrackerService (service.py), which owns ``s``, ``svc``, ``spatial``, ``durability``,
+A mixin of TrackerService (service.py), which owns ``s``, ``svc``, ``spatial``, ``journal``,
 ``thumbnails``, ``history`` (under ``history_lock``), ``event_id``, ``run_id``, ``dirty``,
 ``lossless`` and ``pubs``, and answers ``_update_stats``.
 """
@@ -129,7 +129,8 @@ class TrackPublishing:
                 self.dirty = True
                 with self.history_lock:
                     self.history.append(msg)
-                self.durability.journal(msg)
+                if self.journal is not None:
+                    self.journal.append(msg)
                 with self.svc.guard("publish"):
                     self._pub(camera_id, "events").put(m.encode(msg))
                 self.svc.counters["events_published"] += 1

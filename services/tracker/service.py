@@ -21,7 +21,7 @@ from msgspec import Meta
 from services.tracker.byte_tracker import ByteTracker, TrackerConfig, warm
 from services.tracker.camera_state import CameraState
 from services.tracker.checkpoint import Checkpointing
-from services.tracker.durability import Durability
+from services.tracker.durability import CheckpointFile, EventJournal, state_paths
 from services.tracker.events import EventBuilder
 from services.tracker.publish import TrackPublishing
 from services.tracker.reorder import Reorderer
@@ -112,7 +112,10 @@ class TrackerService(TrackPublishing, Checkpointing):
         self.inbox: queue.SimpleQueue = queue.SimpleQueue()
         self.history: deque[m.TrackEvent] = deque(maxlen=s.history)
         self.history_lock = threading.Lock()
-        self.durability = Durability(s.state_dir, self.svc.instance)
+        checkpoint_path, journal_path = state_paths(s.state_dir, self.svc.instance)
+        self.checkpoint_file = CheckpointFile(checkpoint_path) if s.state_dir else None
+        self.journal = EventJournal(journal_path) if s.state_dir else None
+        self.restart_note = ""
         self._restore()
         self.dirty = False
         self.last_checkpoint = 0.0
@@ -199,7 +202,8 @@ class TrackerService(TrackPublishing, Checkpointing):
         if self.lossless:
             self._checkpoint(time.monotonic())
             self._send_acks()
-        self.durability.close()
+        if self.journal is not None:
+            self.journal.close()
         return 0
 
     def _handle(self, kind: str | None, sample, now: float) -> int:
@@ -209,6 +213,7 @@ class TrackerService(TrackPublishing, Checkpointing):
             msg = self.svc.decode(sample, m.Detections)
             state = self._camera(msg.camera_id) if msg is not None else None
             if state is not None:
+                self._note_first_frame(msg.seq)
                 state.last_activity = now
                 if msg.stream != state.stream:
                     self._new_stream(state, msg.stream)
