@@ -6,14 +6,17 @@ make it keep, and count what they cut.
   (the real cameras) keep their state however many invented ones arrive.
 - ``LabelCap``: at most ``max_labels`` distinct label values; the rest become ``"other"``.
 - ``EventRing``: the recent events the HTTP API serves, bounded in count and in thumbnail bytes.
+- ``BoundedMap``: any other per-peer map; past its cap the least recently set entry is evicted
+  and counted (``evicted.<what>`` in the monitor's Status).
 """
 
 from __future__ import annotations
 
-from collections import deque
-from collections.abc import Callable
+from collections import OrderedDict, deque
+from collections.abc import Callable, Iterator, MutableMapping
 from typing import Generic, TypeVar
 
+K = TypeVar("K")
 V = TypeVar("V")
 OTHER = "other"
 
@@ -56,6 +59,36 @@ class Registry(Generic[V]):
 
     def __len__(self) -> int:
         return len(self.entries)
+
+
+class BoundedMap(MutableMapping[K, V]):
+    """A dict of at most ``cap`` entries: setting a new key past it evicts the least recently set
+    one, counted in ``evicted``."""
+
+    def __init__(self, cap: int):
+        self.cap = cap
+        self.evicted = 0
+        self._entries: OrderedDict[K, V] = OrderedDict()
+
+    def __getitem__(self, key: K) -> V:
+        return self._entries[key]
+
+    def __setitem__(self, key: K, value: V) -> None:
+        if key in self._entries:
+            self._entries.move_to_end(key)
+        self._entries[key] = value
+        while len(self._entries) > self.cap:
+            self._entries.popitem(last=False)
+            self.evicted += 1
+
+    def __delitem__(self, key: K) -> None:
+        del self._entries[key]
+
+    def __iter__(self) -> Iterator[K]:
+        return iter(self._entries)
+
+    def __len__(self) -> int:
+        return len(self._entries)
 
 
 class LabelCap:

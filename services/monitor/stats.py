@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from services.monitor.space import CameraSpace
+from shared import messages as m
 
 STAGES = ("frame", "detections", "tracks")
 
@@ -113,8 +114,9 @@ class SeqCounter:
     @property
     def gaps(self) -> int:
         """Seqs never seen between the first and the last seen, summed over the camera's runs."""
-        open_gaps = 0 if self.last is None else self.last - self.first + 1 - self._segment
-        return self._closed_gaps + open_gaps
+        if self.last is None or self.first is None:
+            return self._closed_gaps
+        return self._closed_gaps + self.last - self.first + 1 - self._segment
 
 
 @dataclass
@@ -270,7 +272,7 @@ class ServiceState:
     restarts: int = 0
     changed_ns: int = 0
     appearances: int = 0
-    last_status: object = None
+    last_status: m.Status | None = None
 
     def snapshot(self) -> dict:
         """The instance, JSON-ready: up or down, restarts, and its last Status's state, host,

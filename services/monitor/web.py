@@ -17,6 +17,7 @@ import logging
 import socket
 import threading
 from pathlib import Path
+from typing import Protocol
 
 from aiohttp import web
 
@@ -71,19 +72,32 @@ class _OneLine(logging.Filter):
         return True
 
 
-class WebServer:
-    """``monitor`` gives ``snapshot()``, ``latest_jpeg(camera)``, ``recent_events()``, ``metrics``;
-    refused requests are counted in ``monitor.svc.counters`` (``http_bad_host``, ``http_bad_requests``)."""
+class WebSource(Protocol):
+    """What the web server serves. A source may also have ``health() -> list[str]`` (the
+    reasons /healthz is 503; none: always 200) and ``metrics`` (with ``exposition() -> bytes``)."""
 
-    def __init__(self, monitor, host: str, port: int, allowed_hosts=()):
-        self.monitor = monitor
+    def snapshot(self) -> dict: ...
+
+    def recent_events(self) -> list: ...
+
+    def latest_jpeg(self, camera_id: str) -> bytes | None: ...
+
+
+class WebServer:
+    """Serves ``source`` (a ``WebSource``); refused requests are counted in ``counters``
+    (``http_bad_host``, ``http_bad_requests``): by default the source's ``svc.counters``."""
+
+    def __init__(self, source: WebSource, host: str, port: int, allowed_hosts=(), counters: dict | None = None):
+        self.monitor = source
         self.host, self.port = host, port
         self.moved_from: int | None = None
         names = {host_name(h) for h in allowed_hosts} | {host_name(host)}
         names |= {socket.gethostname().lower(), socket.getfqdn().lower()}
         self.allowed_hosts = frozenset(n for n in names if n)
-        svc = getattr(monitor, "svc", None)
-        self.counters = svc.counters if svc is not None else {}
+        if counters is None:
+            svc = getattr(source, "svc", None)
+            counters = svc.counters if svc is not None else {}
+        self.counters = counters
         self._one_line = _OneLine(self.counters)
         self._loop = asyncio.new_event_loop()
         self._runner: web.AppRunner | None = None
@@ -169,7 +183,8 @@ class WebServer:
         return web.json_response({"status": "ok"})
 
     async def metrics(self, _request) -> web.Response:
-        body = self.monitor.metrics.exposition()
+        metrics = getattr(self.monitor, "metrics", None)
+        body = metrics.exposition() if metrics is not None else b""
         return web.Response(body=body, headers={"Content-Type": CONTENT_TYPE_LATEST})
 
     async def stats(self, _request) -> web.Response:

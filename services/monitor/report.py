@@ -1,0 +1,40 @@
+"""The monitor's stats document (``/api/stats``, ``<prefix>/monitor/stats``, ``visionmesh stats``):
+every camera's statistics with its authorities' counts, and every service. Pure, no Zenoh."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+
+from services.monitor.authority import AuthorityCounts
+from services.monitor.book import CameraBook
+from services.monitor.stats import Services
+
+
+class StatsReport:
+    """``snapshot()`` of what the monitor knows; ``lock`` guards the parts it reads."""
+
+    def __init__(
+        self,
+        cameras: CameraBook,
+        authority: AuthorityCounts,
+        services: Services,
+        lock: threading.Lock,
+        clock: Callable[[], int] = time.time_ns,
+    ):
+        self.cameras, self.authority, self.services = cameras, authority, services
+        self.lock, self.clock = lock, clock
+
+    def snapshot(self) -> dict:
+        """The stats document, JSON-ready."""
+        now = self.clock()
+        with self.lock:
+            return {
+                "stamp_ns": now,
+                "cameras": {
+                    cid: self.authority.with_authority(cid, cam.snapshot(now))
+                    for cid, cam in sorted(self.cameras.stats.items())
+                },
+                "services": self.services.snapshot(),
+            }
