@@ -18,6 +18,8 @@ from typing import Annotated, Any, Literal, get_args, get_origin
 import msgspec
 from msgspec import Meta
 
+from shared import registry
+
 ENV_PREFIX = "VISIONMESH_"
 
 
@@ -144,21 +146,7 @@ def _from_env(cls, env) -> dict[str, Any]:
     return out
 
 
-TABLES: dict[str, tuple[str, str]] = {
-    "up": ("services.up.launcher", "UpSettings"),
-    "camera": ("services.camera.service", "CameraSettings"),
-    "cameras": ("services.camera.service", "CameraSettings"),
-    "detector": ("services.detector.service", "DetectorSettings"),
-    "tracker": ("services.tracker.service", "TrackerSettings"),
-    "monitor": ("services.monitor.service", "MonitorSettings"),
-    "motion": ("services.motion.service", "MotionSettings"),
-    "ros2": ("services.ros2.bridge", "Ros2Settings"),
-    "foxglove": ("services.recorder.live", "FoxgloveSettings"),
-    "record": ("services.recorder.record", "RecordSettings"),
-    "play": ("services.recorder.play", "PlaySettings"),
-    "router": ("shared.settings", "CommonSettings"),
-    "tools": ("shared.settings", "CommonSettings"),
-}
+TABLES: dict[str, tuple[str, str]] = registry.tables()
 """The tables a settings file may hold, and the settings class that each one's keys belong to.
 ``[[cameras]]`` is an array of camera tables: ``up`` starts one camera per entry."""
 CAMERAS_ENTRY_ENV = ENV_PREFIX + "SETTINGS_CAMERA"
@@ -179,11 +167,8 @@ def read_toml(path: str) -> dict[str, Any]:
 def _table_fields(table: str) -> set[str] | None:
     """The keys of ``table``; None when its command cannot be imported here (an optional
     dependency missing), so that its keys are not checked rather than all refused."""
-    import importlib
-
-    module, name = TABLES[table]
     try:
-        cls = getattr(importlib.import_module(module), name)
+        cls = registry.settings_class(table)
     except ImportError:
         return None
     return {f.name for f in msgspec.structs.fields(cls)}
@@ -236,10 +221,50 @@ def _from_toml(path: str, section: str, names: set[str], env, check: bool) -> di
     return merged
 
 
+HANDED_ENV = ENV_PREFIX + "SETTINGS_OBJECT"
+"""Set by ``up`` on each child: its settings, checked and merged by ``up``'s pre-flight, as one
+JSON object ``{"table": ..., "settings": {...}}``. The child decodes it instead of its flags."""
+
+
+class Handed(msgspec.Struct, forbid_unknown_fields=True):
+    table: str
+    settings: msgspec.Raw
+
+
+def hand_over(table: str, settings: msgspec.Struct) -> str:
+    """``settings`` for a child of ``table``, as the value of HANDED_ENV."""
+    return msgspec.json.encode(Handed(table, msgspec.Raw(msgspec.json.encode(settings)))).decode()
+
+
+def _handed(cls, section: str, env):
+    """The settings ``up`` handed this process for ``section``, or None. Taken out of the
+    environment once read, so that a process this one starts never mistakes them for its own."""
+    raw = env.get(HANDED_ENV)
+    if not raw:
+        return None
+    try:
+        handed = msgspec.json.decode(raw, type=Handed)
+        if handed.table != section:
+            return None
+        settings = msgspec.json.decode(handed.settings, type=cls)
+    except msgspec.ValidationError as exc:
+        raise UsageError(f"invalid setting ({HANDED_ENV}): {_describe(exc)}") from None
+    except msgspec.DecodeError as exc:
+        raise UsageError(f"{HANDED_ENV} is not a settings object: {exc}") from None
+    if env is os.environ:
+        os.environ.pop(HANDED_ENV, None)
+    return settings
+
+
 def load(cls, section: str, args: argparse.Namespace | None = None, env=None, check_file: bool = True):
     """Merge defaults < TOML < env < flags and validate into ``cls``. ``check_file=False``: the
-    caller reports the settings file's unknown keys itself (``up``, with its other checks)."""
+    caller reports the settings file's unknown keys itself (``up``, with its other checks).
+
+    A child of ``up`` gets its settings whole instead (HANDED_ENV), already merged and checked."""
     env = os.environ if env is None else env
+    handed = _handed(cls, section, env)
+    if handed is not None:
+        return handed
     flags = {k: v for k, v in vars(args).items() if v is not None} if args is not None else {}
     merged: dict[str, Any] = {}
     names = {f.name for f in msgspec.structs.fields(cls)}

@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 from shared import messages as m
+from shared import registry
 from shared.settings import CommonSettings, reference
 
 DOCS = Path(__file__).resolve().parents[2] / "docs"
@@ -18,30 +19,11 @@ BEGIN, END = "<!-- GENERATED: message fields -->", "<!-- END GENERATED -->"
 
 
 def _settings_classes():
-    from services.camera.service import CameraSettings
-    from services.detector.service import DetectorSettings
-    from services.monitor.service import MonitorSettings
-    from services.motion.service import MotionSettings
-    from services.recorder.live import FoxgloveSettings
-    from services.recorder.play import PlaySettings
-    from services.recorder.record import RecordSettings
-    from services.ros2.bridge import Ros2Settings
-    from services.tracker.service import TrackerSettings
-    from services.up.launcher import UpSettings
-
-    return [
-        ("visionmesh up", UpSettings, False),
-        ("every service", CommonSettings, False),
-        ("visionmesh camera", CameraSettings, True),
-        ("visionmesh detector", DetectorSettings, True),
-        ("visionmesh tracker", TrackerSettings, True),
-        ("visionmesh monitor", MonitorSettings, True),
-        ("visionmesh motion", MotionSettings, True),
-        ("visionmesh ros2", Ros2Settings, True),
-        ("visionmesh record", RecordSettings, True),
-        ("visionmesh play", PlaySettings, True),
-        ("visionmesh foxglove", FoxgloveSettings, True),
-    ]
+    """(title, settings class, skip the common rows) per command with settings of its own, from
+    the registry: ``up`` first, then what every service shares, then each service."""
+    own = [e for e in registry.ENTRIES if e.settings and e.settings != registry.COMMON]
+    out = [("visionmesh up", registry.settings_class("up"), False), ("every service", CommonSettings, False)]
+    return out + [(f"visionmesh {e.name}", registry.settings_class(e.name), True) for e in own if e.name != "up"]
 
 
 SETTINGS_FILE_MD = """## The settings file
@@ -83,8 +65,10 @@ source = "videos/side.mp4"
   camera is `--camera-id`, default `cam0`).
 - Every unknown table and key is reported at once, each line naming the file, the table and the
   key (`vm.toml: [tracker]: unknown key 'resize'`), with exit status 2.
-- `up` passes the file to every child it starts, so each reads its own table. What `up` itself
-  sets on a child wins over the file for that child: the Zenoh endpoints, `--instance`,
+- `up` reads the file for every child it starts, each with its own table, and hands each child
+  its settings as one checked object (`VISIONMESH_SETTINGS_OBJECT`, JSON), which the child
+  decodes instead of parsing flags again. What `up` itself sets on a child wins over the file
+  for that child: the Zenoh endpoints, `--instance`,
   `--prefix`, `--log-level`, and for cameras `--source` and `--camera-id` (`[camera]`'s own
   where `up`'s are left at their defaults), `--flow`, `--loop` (and `--fps`, `--max-frames`
   when given), for detectors `--flow`, `--workers`, `--threads`

@@ -16,6 +16,7 @@ import signal
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -25,11 +26,12 @@ from msgspec import Meta
 
 from services.detector.layout import layout
 from services.up.cameras import CameraPlan, cameras
-from services.up.preflight import Problems, check_all
+from services.up.preflight import ChildSpec, Problems, run_checks
 from services.up.status_line import status_line
 from services.up.supervisor import Child, Supervisor
 from services.up.verdict import verdict as _verdict
 from shared import messages as m
+from shared import registry
 from shared.keys import Keys
 from shared.procs import endpoint_is_free, free_port, usable_cpus
 from shared.settings import (
@@ -40,7 +42,7 @@ from shared.settings import (
     check_file,
     load,
 )
-from shared.zsession import closed_config
+from shared.zsession import check_endpoint, closed_config
 
 
 class UpSettings(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
@@ -159,12 +161,8 @@ class UpSettings(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     ] = "info"
 
 
-MODULES = {
-    "camera": "services.camera.service",
-    "detector": "services.detector.service",
-    "tracker": "services.tracker.service",
-    "monitor": "services.monitor.service",
-}
+MODULES = registry.up_services("core")
+"""The services ``--services`` chooses from, in pipeline order (shared/registry.py)."""
 
 
 def detector_layout(flow: str, replicas: int, workers: int = 0) -> tuple[int, int]:
@@ -183,72 +181,80 @@ def plan(
     state_dir: str = "",
     settings_file: str = "",
 ) -> tuple[list[Child], int, dict[str, int]]:
-    """The children of this run and their command lines, after every check (all problems in
-    one UsageError, before anything starts)."""
+    """The children of this run, each with its settings checked and encoded, after every check
+    (all problems in one UsageError, before anything starts). The checks run in a child
+    (services/up/preflight.py), so that this process never loads a model or a codec."""
     problems = Problems()
     wanted = [name for name in MODULES if name in s.services and available(name)]
     unknown = set(s.services) - set(MODULES)
     if unknown:
         problems.append(f"unknown service {min(unknown)!r} (choose from {', '.join(MODULES)})")
-    cams = cameras(s, settings_file, problems) if "camera" in wanted else []
-    if s.ros2:  # the bridge and a ros2: camera source both reach the robot there (docs/ros2.md)
-        from services.sources.ros2_topic import with_endpoint
-        from shared.zsession import check_endpoint
-
-        endpoint = problems.check(check_endpoint, s.ros2)
-        if endpoint:
-            cams = [msgspec.structs.replace(c, source=with_endpoint(c.source, endpoint)) for c in cams]
+    cams = _cameras(s, settings_file, problems) if "camera" in wanted else []
     if s.motion and s.flow == "lossless":
         problems.append("--motion gates live detection; a lossless run infers every frame")
     by_id = {c.camera_id: c for c in cams}
-    instances = []
-    for name in wanted:
-        instances += (
-            [f"detector-{i}" for i in range(s.replicas)]
-            if name == "detector"
-            else (list(by_id) if name == "camera" else [name])
-        )
-    instances += ["ros2"] if s.ros2 else []
-    instances += ["foxglove"] if s.foxglove else []
-    instances += ["motion"] if s.motion else []
+    instances = _instances(s, wanted, list(by_id))
     ports = {inst: free_port() for inst in instances + ["up"]}
-    children = []
-    for inst in instances:
-        service = inst.split("-")[0] if inst.startswith("detector-") else ("camera" if inst in by_id else inst)
-        flags = [
-            "--instance",
-            inst,
-            "--prefix",
-            s.prefix,
-            "--no-multicast-scouting",
-            "-l",
-            f"tcp/127.0.0.1:{ports[inst]}",
-            "--log-level",
-            s.log_level,
-        ]
-        flags += ["--settings", settings_file] if settings_file else []
-        flags += [] if s.shm else ["--no-shm"]
-        for other, port in ports.items():
-            if other != inst:
-                flags += ["-e", f"tcp/127.0.0.1:{port}"]
-        cam = by_id.get(inst)
-        flags += _service_flags(service, s, cam)
-        if state_dir and service in ("camera", "tracker"):
-            flags += ["--state-dir", state_dir]
-        if service == "camera" and s.flow == "lossless" and "tracker" in wanted:
-            flags += ["--retire-on", "tracker"]
-        # In a finite run the camera's and the monitor's clean exits end it; crashes still restart.
-        finite = service in ("camera", "monitor") and not s.loop
-        env = {CAMERAS_ENTRY_ENV: str(cam.entry)} if cam is not None and cam.entry is not None else {}
-        children.append(
-            Child(name=inst, argv=[sys.executable, "-m", "services", service, *flags], restart=not finite, env=env)
-        )
+    children = [_child(inst, s, ports, by_id.get(inst), wanted, state_dir, settings_file) for inst in instances]
     if settings_file:
         problems.extend(problems.check(check_file, settings_file) or [])
-    check_all(
-        s, tuple(MODULES), [(_service_of(c), c.argv[4:], c.env) for c in children], [c.source for c in cams], problems
-    )
+    specs = [ChildSpec(_service_of(c), c.argv[4:], c.env) for c in children]
+    handed = run_checks(s, tuple(MODULES), specs, [c.source for c in cams], problems)
+    problems.raise_all()
+    for child, settings in zip(children, handed):
+        child.settings = settings
     return children, ports["up"], ports
+
+
+def _cameras(s: UpSettings, settings_file: str, problems: Problems) -> list[CameraPlan]:
+    cams = cameras(s, settings_file, problems)
+    if s.ros2:  # the bridge and a ros2: camera source both reach the robot there (docs/ros2.md)
+        endpoint = problems.check(check_endpoint, s.ros2)
+        if endpoint and any(c.source.startswith("ros2:") for c in cams):
+            from services.sources.ros2_topic import with_endpoint  # numpy: only for a ros2: source
+
+            cams = [msgspec.structs.replace(c, source=with_endpoint(c.source, endpoint)) for c in cams]
+    return cams
+
+
+def _instances(s: UpSettings, wanted: list[str], camera_ids: list[str]) -> list[str]:
+    """Every child's instance name: one per camera, per detector replica, per other service."""
+    instances = []
+    for name in wanted:
+        if name == "detector":
+            instances += [f"detector-{i}" for i in range(s.replicas)]
+        else:
+            instances += camera_ids if name == "camera" else [name]
+    extras = {"ros2": bool(s.ros2), "foxglove": s.foxglove, "motion": s.motion}
+    return instances + [name for name, on in extras.items() if on]
+
+
+def _child(
+    inst: str,
+    s: UpSettings,
+    ports: dict[str, int],
+    cam: CameraPlan | None,
+    wanted: list[str],
+    state_dir: str,
+    settings_file: str,
+) -> Child:
+    """Child ``inst``: its service, and the flags of its settings (which pre-flight parses once,
+    with that service's own parser, into the settings object the child gets)."""
+    service = "camera" if cam is not None else inst.split("-")[0]
+    flags = ["--instance", inst, "--prefix", s.prefix, "--no-multicast-scouting"]
+    flags += ["-l", f"tcp/127.0.0.1:{ports[inst]}", "--log-level", s.log_level]
+    flags += ["--settings", settings_file] if settings_file else []
+    flags += [] if s.shm else ["--no-shm"]
+    flags += [arg for other, port in ports.items() if other != inst for arg in ("-e", f"tcp/127.0.0.1:{port}")]
+    flags += SERVICE_FLAGS[service](s, cam)
+    if state_dir and service in ("camera", "tracker"):
+        flags += ["--state-dir", state_dir]
+    if service == "camera" and s.flow == "lossless" and "tracker" in wanted:
+        flags += ["--retire-on", "tracker"]
+    # In a finite run the camera's and the monitor's clean exits end it; crashes still restart.
+    finite = service in ("camera", "monitor") and not s.loop
+    env = {CAMERAS_ENTRY_ENV: str(cam.entry)} if cam is not None and cam.entry is not None else {}
+    return Child(name=inst, argv=[sys.executable, "-m", "services", service, *flags], restart=not finite, env=env)
 
 
 def _service_of(child: Child) -> str:
@@ -263,49 +269,49 @@ def _split(text: str) -> list[str]:
         return []
 
 
-def _service_flags(service: str, s: UpSettings, cam: CameraPlan | None) -> list[str]:
-    flags: list[str] = []
-    if service == "camera" and cam is not None:
-        flags += [
-            "--camera-id",
-            cam.camera_id,
-            "--source",
-            cam.source,
-            "--flow",
-            s.flow,
-            "--loop" if s.loop else "--no-loop",
-        ]
-        flags += ["--fps", str(s.fps)] if s.fps is not None else []
-        flags += ["--max-frames", str(s.max_frames)] if s.max_frames else []
-        flags += ["--no-consumer-timeout-s", str(s.no_consumer_timeout_s)] if s.flow == "lossless" else []
-        flags += _split(s.camera_args)
-    elif service == "detector":
-        flags += ["--flow", s.flow]
-        flags += ["--model", s.model] if s.model else []
-        flags += ["--assets", s.assets] if s.assets else []
-        workers, threads = detector_layout(s.flow, s.replicas, s.workers)
-        flags += ["--workers", str(workers), "--threads", str(s.threads or threads)]
-        flags += ["--score", str(s.score)] if s.score is not None else []
-        flags += ["--motion-gate"] if s.motion else []
-        flags += ["--classes", ",".join(s.classes)] if s.classes else []
-        flags += _split(s.detector_args)
-    elif service == "tracker":
-        flags += ["--flow", s.flow]  # lossless: wait for every seq, and never drop tracks
-        flags += _split(s.tracker_args)
-    elif service == "motion":
-        flags += _split(s.motion_args)
-    elif service == "monitor":
-        # up prints its own status line; the monitor's table would interleave with it.
-        flags += ["--http", s.http, "--no-dashboard", "--stats-log-s", "0"]
-        flags += ["--summary-json", s.summary_json] if s.summary_json else []
-        flags += ["--events-log", s.events_log] if s.events_log else []
-        flags += ["--exit-at-end"] if not s.loop else []
-        flags += _split(s.monitor_args)
-    elif service == "ros2":
-        flags += ["--robot", s.ros2, *_split(s.ros2_args)]
-    elif service == "foxglove":
-        flags += _split(s.foxglove_args)
-    return flags
+def _given(flag: str, value) -> list[str]:
+    """``[flag, value]`` where a value is given (not None, 0 or empty), else nothing."""
+    return [flag, str(value)] if value not in (None, "", 0) else []
+
+
+def _camera_flags(s: UpSettings, cam: CameraPlan | None) -> list[str]:
+    assert cam is not None
+    flags = ["--camera-id", cam.camera_id, "--source", cam.source, "--flow", s.flow]
+    flags += ["--loop" if s.loop else "--no-loop", *_given("--max-frames", s.max_frames)]
+    flags += ["--fps", str(s.fps)] if s.fps is not None else []  # 0: as fast as possible
+    flags += ["--no-consumer-timeout-s", str(s.no_consumer_timeout_s)] if s.flow == "lossless" else []
+    return flags + _split(s.camera_args)
+
+
+def _detector_flags(s: UpSettings, _cam: CameraPlan | None) -> list[str]:
+    workers, threads = detector_layout(s.flow, s.replicas, s.workers)
+    flags = ["--flow", s.flow, *_given("--model", s.model), *_given("--assets", s.assets)]
+    flags += ["--workers", str(workers), "--threads", str(s.threads or threads)]
+    flags += ["--score", str(s.score)] if s.score is not None else []
+    flags += ["--motion-gate"] if s.motion else []
+    flags += _given("--classes", ",".join(s.classes))
+    return flags + _split(s.detector_args)
+
+
+def _monitor_flags(s: UpSettings, _cam: CameraPlan | None) -> list[str]:
+    # up prints its own status line; the monitor's table would interleave with it.
+    flags = ["--http", s.http, "--no-dashboard", "--stats-log-s", "0"]
+    flags += [*_given("--summary-json", s.summary_json), *_given("--events-log", s.events_log)]
+    flags += ["--exit-at-end"] if not s.loop else []
+    return flags + _split(s.monitor_args)
+
+
+SERVICE_FLAGS: dict[str, Callable[[UpSettings, CameraPlan | None], list[str]]] = {
+    "camera": _camera_flags,
+    "detector": _detector_flags,
+    # lossless: the tracker waits for every seq, and never drops tracks
+    "tracker": lambda s, _cam: ["--flow", s.flow, *_split(s.tracker_args)],
+    "motion": lambda s, _cam: _split(s.motion_args),
+    "monitor": _monitor_flags,
+    "ros2": lambda s, _cam: ["--robot", s.ros2, *_split(s.ros2_args)],
+    "foxglove": lambda s, _cam: _split(s.foxglove_args),
+}
+"""What ``up``'s own settings set on each kind of child, then its ``--<service>-args``."""
 
 
 def add_arguments(parser) -> None:

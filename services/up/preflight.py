@@ -4,16 +4,26 @@ Each check appends one line per problem: the settings file, every asset (a check
 named with both hashes), every source, the model, and each child's own flags parsed by that
 service's own parser and settings. Streams and webcams are not opened here: a single-client
 stream would be taken by the probe, and one offline at start is retried by its camera.
+
+The checks run in a child process (``python -m services.up.preflight``, see :func:`run_checks`):
+they import every service and load the model, and ``up``, a supervisor that runs for hours,
+keeps none of that (onnxruntime, OpenCV, numba) in its own memory. The child answers with the
+problems and, for each child of ``up``, its settings as one encoded object
+(``shared.settings.hand_over``), which that child decodes instead of parsing flags again.
 """
 
 from __future__ import annotations
 
 import importlib
 import os
+import subprocess
+import sys
+
+import msgspec
 
 from services.up.checks import check_up
-from shared import assets
-from shared.settings import TABLES, UsageError, add_flags, load, new_parser
+from shared import assets, registry
+from shared.settings import UsageError, add_flags, hand_over, load, new_parser
 
 LIVE_SOURCES = ("rtsp://", "rtsps://", "rtmp://", "http://", "https://", "udp://", "tcp://", "srt://", "ros2:")
 """Sources a camera connects to (and retries): never opened by ``up`` itself."""
@@ -62,9 +72,8 @@ def check_model(path: str, classes: list[str]) -> object:
 
 def child_settings(service: str, flags: list[str], env: dict[str, str] | None = None):
     """The settings ``service`` would run with, given ``flags``: its own parser and checks."""
-    module_name, class_name = TABLES[service]
-    module = importlib.import_module(module_name)
-    cls = getattr(module, class_name)
+    module = importlib.import_module(registry.BY_NAME[service].module)
+    cls = registry.settings_class(service)
     parser = new_parser(f"visionmesh {service}", service)
     add = getattr(module, "add_arguments", None)
     add(parser) if add else add_flags(parser, cls)
@@ -80,20 +89,91 @@ def resolve_asset(name: str, folder: str) -> str | None:
     return str(assets.resolve(name, folder or None))
 
 
-def check_all(
-    s, known_services, children: list[tuple[str, list[str], dict[str, str]]], sources: list[str], problems: Problems
-) -> None:
-    """Every check of ``up``: ``children`` holds each child's (service, flags, env)."""
+class ChildSpec(msgspec.Struct):
+    """A child of ``up`` as pre-flight sees it: its service, the flags ``up`` gives it (its own
+    ``--<service>-args`` included) and the environment it adds."""
+
+    service: str
+    flags: list[str]
+    env: dict[str, str] = {}
+
+
+class Request(msgspec.Struct):
+    up: msgspec.Raw
+    """The UpSettings, encoded."""
+    known: list[str]
+    children: list[ChildSpec]
+    sources: list[str]
+
+
+class Answer(msgspec.Struct):
+    problems: list[str]
+    settings: list[str]
+    """Per child, the value of HANDED_ENV for it ("" where its settings had a problem)."""
+
+
+def check_all(s, known_services, children: list[ChildSpec], sources: list[str], problems: Problems) -> list[str]:
+    """Every check of ``up``; returns each child's settings, encoded (problems.raise_all is the
+    caller's)."""
     problems.check(check_up, s, known_services)
     for spec in sources:
         problems.check(check_source, spec)
     classes: list[str] = []
-    for service, flags, env in children:
-        settings = problems.check(child_settings, service, flags, env)
-        if settings is not None and service == "detector":
+    handed = []
+    for child in children:
+        settings = problems.check(child_settings, child.service, child.flags, child.env)
+        handed.append(hand_over(child.service, settings) if settings is not None else "")
+        if settings is not None and child.service == "detector":
             classes = list(settings.classes)
-    if any(child[0] == "detector" for child in children):
+    if any(child.service == "detector" for child in children):
         model = s.model or problems.check(resolve_asset, "yolox_nano", s.assets)
         if model:
             problems.check(check_model, model, classes)
-    problems.raise_all()
+    return handed
+
+
+PREFLIGHT_TIMEOUT_S = 300.0
+"""A model load on a loaded machine can take a while; a hung check must still end."""
+
+
+def run_checks(s, known_services, children: list[ChildSpec], sources: list[str], problems: Problems) -> list[str]:
+    """:func:`check_all` in a child process; its problems are added to ``problems``."""
+    request = Request(msgspec.Raw(msgspec.json.encode(s)), list(known_services), children, sources)
+    try:
+        done = subprocess.run(
+            [sys.executable, "-m", "services.up.preflight"],
+            input=msgspec.json.encode(request),
+            capture_output=True,
+            timeout=PREFLIGHT_TIMEOUT_S,
+            check=False,
+        )
+    except subprocess.TimeoutExpired:
+        problems.append(f"the pre-flight checks took longer than {PREFLIGHT_TIMEOUT_S:.0f} s")
+        return [""] * len(children)
+    try:
+        answer = msgspec.json.decode(done.stdout, type=Answer)
+    except msgspec.DecodeError:
+        tail = done.stderr.decode(errors="replace").strip().splitlines()[-1:] or [f"exit {done.returncode}"]
+        problems.append(f"the pre-flight checks failed: {tail[0]}")
+        return [""] * len(children)
+    problems.extend(answer.problems)
+    return answer.settings
+
+
+def main() -> int:
+    """The pre-flight child: a Request on stdin, an Answer on stdout."""
+    from services.up.launcher import UpSettings
+
+    answer_to = os.fdopen(os.dup(1), "wb")
+    os.dup2(2, 1)  # whatever a service prints on import goes to stderr, not into the answer
+    request = msgspec.json.decode(sys.stdin.buffer.read(), type=Request)
+    s = msgspec.json.decode(request.up, type=UpSettings)
+    problems = Problems()
+    handed = check_all(s, request.known, request.children, request.sources, problems)
+    with answer_to:
+        answer_to.write(msgspec.json.encode(Answer(list(dict.fromkeys(problems)), handed)))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

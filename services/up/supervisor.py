@@ -26,6 +26,7 @@ from collections import deque
 from dataclasses import dataclass, field
 
 from shared.procs import spawn
+from shared.settings import HANDED_ENV
 
 log = logging.getLogger("visionmesh.up")
 
@@ -37,9 +38,13 @@ FINAL_EXIT_CODES = {2: "a usage error", 3: "it gave up"}
 class Child:
     name: str
     argv: list[str]
+    """``python -m services <service> FLAGS...``: its settings as flags (see ``settings``)."""
     restart: bool = True
     """False for children whose clean exit ends the run (a finite camera)."""
     env: dict[str, str] = field(default_factory=dict)
+    settings: str = ""
+    """Its settings, checked and encoded by pre-flight (shared.settings.hand_over): given, the
+    child starts as ``python -m services <service>`` and decodes them instead of the flags."""
     proc: subprocess.Popen | None = None
     restarts: int = 0
     started_at: float = 0.0
@@ -51,6 +56,15 @@ class Child:
     last_progress: float = 0.0
     restart_times: deque = field(default_factory=lambda: deque(maxlen=32))
     gave_up: bool = False
+
+    @property
+    def command(self) -> list[str]:
+        """What is started: the flags are left out once they are in ``settings``."""
+        return self.argv[:4] if self.settings else self.argv
+
+    @property
+    def environment(self) -> dict[str, str]:
+        return {**self.env, HANDED_ENV: self.settings} if self.settings else self.env
 
     @property
     def pid(self) -> int | None:
@@ -80,8 +94,8 @@ class Supervisor:
             self._start(self.children[name])
 
     def _start(self, child: Child) -> None:
-        env = {**os.environ, **child.env}
-        child.proc = spawn(child.argv, env)
+        env = {k: v for k, v in os.environ.items() if k != HANDED_ENV}
+        child.proc = spawn(child.command, {**env, **child.environment})
         child.started_at = child.last_progress = time.monotonic()
         child.last_heartbeat = None
         child.work_done = -1
