@@ -12,7 +12,19 @@ import traceback
 from bench.common import REPO, Row, assets_dir, machine
 from shared.settings import UsageError
 
-BENCHES = ["transport", "detector", "gpu", "pipeline", "tracker", "scale", "motion", "ros2", "depth", "recording"]
+BENCHES = [
+    "transport",
+    "detector",
+    "gpu",
+    "pipeline",
+    "tracker",
+    "scale",
+    "motion",
+    "ros2",
+    "depth",
+    "recording",
+    "zones",
+]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 from services.zones.shapes import (
@@ -33,7 +33,6 @@ from services.zones.shapes import (
     crosses_segment,
     inside_circle,
     inside_polygon,
-    signed_distance,
 )
 from services.zones.spec import IMAGE, LineSpec, ZoneSettings, ZoneSpec
 
@@ -72,7 +71,7 @@ class ZoneEvent:
     """Ground speed where the object has a ground position (-1: unknown)."""
 
 
-@dataclass
+@dataclass(slots=True)
 class _Stay:
     """One object's membership of one zone."""
 
@@ -85,7 +84,7 @@ class _Stay:
     loitered: bool = False
 
 
-@dataclass
+@dataclass(slots=True)
 class _Side:
     """One object's side of one line."""
 
@@ -95,7 +94,7 @@ class _Side:
     counted: set[str] = field(default_factory=set)
 
 
-@dataclass
+@dataclass(slots=True)
 class _Frame:
     """The current frame's context, handed to each step."""
 
@@ -105,14 +104,62 @@ class _Frame:
     events: list[ZoneEvent] = field(default_factory=list)
 
 
+class _Zone:
+    """A zone made ready for the hot path: its bounding box first, then the exact test."""
+
+    __slots__ = ("spec", "name", "labels", "anchor", "inertia_ns", "loiter_ns", "bbox")
+
+    def __init__(self, spec: ZoneSpec):
+        self.spec, self.name, self.labels, self.anchor = spec, spec.name, frozenset(spec.labels), spec.anchor
+        self.inertia_ns, self.loiter_ns = spec.inertia_s * 1e9, spec.loiter_s * 1e9
+        if spec.circle:
+            x, y, r = spec.circle
+            self.bbox = (x - r, y - r, x + r, y + r)
+        else:
+            xs, ys = [p[0] for p in spec.polygon], [p[1] for p in spec.polygon]
+            self.bbox = (min(xs), min(ys), max(xs), max(ys))
+
+    def contains(self, point: tuple) -> bool:
+        x, y = point[0], point[1]
+        x1, y1, x2, y2 = self.bbox
+        if not (x1 <= x <= x2 and y1 <= y <= y2):
+            return False
+        zone = self.spec
+        inside = inside_circle((x, y), zone.circle) if zone.circle else inside_polygon((x, y), zone.polygon)
+        if inside and zone.z_range and len(point) > 2:
+            inside = zone.z_range[0] <= point[2] <= zone.z_range[1]
+        return inside
+
+
+class _Line:
+    """A line made ready for the hot path: its direction and length computed once."""
+
+    __slots__ = ("spec", "name", "labels", "anchor", "frame", "camera", "a", "b", "dx", "dy", "length", "hysteresis")
+
+    def __init__(self, spec: LineSpec):
+        self.spec, self.name, self.labels = spec, spec.name, frozenset(spec.labels)
+        self.anchor, self.frame, self.camera, self.hysteresis = spec.anchor, spec.frame, spec.camera, spec.hysteresis
+        self.a, self.b = (spec.start[0], spec.start[1]), (spec.end[0], spec.end[1])
+        self.dx, self.dy = self.b[0] - self.a[0], self.b[1] - self.a[1]
+        self.length = math.hypot(self.dx, self.dy)
+
+    def distance(self, p: XY) -> float:
+        """``shapes.signed_distance`` with the line's own constants."""
+        return (self.dx * (p[1] - self.a[1]) - self.dy * (p[0] - self.a[0])) / self.length
+
+
 class ZoneEngine:
     """Events and counts for the zones and lines of ``settings``."""
 
     def __init__(self, settings: ZoneSettings, ground: dict[str, tuple[str, tuple[float, ...]]] | None = None):
-        self.zones = list(settings.zones)
-        self.lines = list(settings.lines)
+        self.zones = [_Zone(z) for z in settings.zones]
+        self.lines = [_Line(ln) for ln in settings.lines]
         self.ground = dict(ground or {})
         """camera → (frame, image→ground homography) for cameras without depth."""
+        self.image_zones = _by(self.zones, lambda z: z.spec.frame == IMAGE, lambda z: z.spec.camera)
+        self.ground_zones = _by(self.zones, lambda z: z.spec.frame != IMAGE, lambda z: z.spec.frame)
+        self.image_lines = _by(self.lines, lambda ln: ln.frame == IMAGE, lambda ln: ln.camera)
+        self.ground_lines = _by(self.lines, lambda ln: ln.frame != IMAGE, lambda ln: ln.frame)
         self.stays: dict[tuple[str, tuple], _Stay] = {}
         self.sides: dict[tuple[str, tuple], _Side] = {}
         self.present: dict[str, set[int]] = {}
@@ -136,39 +183,56 @@ class ZoneEngine:
         return frame.events
 
     def _observe(self, frame: _Frame, s: Sighting) -> None:
-        ground = self._ground_point(frame.camera_id, s)
-        speed = self._speed(self._object_key(frame.camera_id, s), ground, frame.stamp_ns)
-        for zone in self.zones:
-            point = self._point(zone, frame.camera_id, s, ground)
-            if point is not None and _wanted(zone.labels, s.label):
-                self._zone_step(frame, zone, s, point, speed)
-        for line in self.lines:
-            point = self._point(line, frame.camera_id, s, ground)
-            if point is not None and _wanted(line.labels, s.label):
-                self._line_step(frame, line, s, point[:2], speed)
+        camera = frame.camera_id
+        track_key = ("t", camera, s.track_id)
+        if s.object_id >= 0:
+            self.object_of[(camera, s.track_id)] = s.object_id
+        object_key = ("o", s.object_id) if s.object_id >= 0 else track_key
+        ground = self._ground_point(camera, s)
+        speed = -1.0 if ground is None else self._speed(object_key, ground[1], frame.stamp_ns)
+        anchors: dict[str, XY] = {}  # most shapes share one anchor: compute it once per track
+        for zone in self.image_zones.get(camera, ()):
+            if not zone.labels or s.label in zone.labels:
+                point = anchors.get(zone.anchor) or anchors.setdefault(zone.anchor, anchor_point(s.box, zone.anchor))
+                self._zone_step(frame, zone, s, track_key, point, speed)
+        for line in self.image_lines.get(camera, ()):
+            if not line.labels or s.label in line.labels:
+                point = anchors.get(line.anchor) or anchors.setdefault(line.anchor, anchor_point(s.box, line.anchor))
+                self._line_step(frame, line, s, track_key, point, speed)
+        if ground is None:
+            return
+        for zone in self.ground_zones.get(ground[0], ()):
+            if not zone.labels or s.label in zone.labels:
+                self._zone_step(frame, zone, s, object_key, ground[1], speed)
+        for line in self.ground_lines.get(ground[0], ()):
+            if not line.labels or s.label in line.labels:
+                self._line_step(frame, line, s, object_key, ground[1][:2], speed)
 
     # 2. zones -----------------------------------------------------------------------------------
-    def _zone_step(self, frame: _Frame, zone: ZoneSpec, s: Sighting, point: tuple, speed: float) -> None:
-        key = (zone.name, self._object_key(frame.camera_id, s, zone.frame))
+    def _zone_step(self, frame: _Frame, zone: _Zone, s: Sighting, key: tuple, point: tuple, speed: float) -> None:
         me = (frame.camera_id, s.track_id)
-        stay = self.stays.setdefault(key, _Stay(label=s.label, observer=me))
-        if stay.observer != me:
+        stay = self.stays.get((zone.name, key))
+        if stay is not None and stay.observer != me:
             return  # another camera's track of the same fused object decides
-        evidence = _in_zone(zone, point)
+        evidence = zone.contains(point)
+        if stay is None:
+            if not evidence:
+                return  # never inside: nothing to remember
+            stay = self.stays[(zone.name, key)] = _Stay(label=s.label, observer=me)
         if evidence == stay.inside:
             stay.differs_since = None
         else:
             if stay.differs_since is None:
                 stay.differs_since = frame.stamp_ns
-            if frame.stamp_ns - stay.differs_since >= zone.inertia_s * 1e9:
+            if frame.stamp_ns - stay.differs_since >= zone.inertia_ns:
                 self._flip(frame, zone, s, stay, speed)
-        if stay.inside and zone.loiter_s > 0 and not stay.loitered:
-            if frame.stamp_ns - stay.entered_ns >= zone.loiter_s * 1e9:
+        if stay.inside and zone.loiter_ns > 0 and not stay.loitered:
+            if frame.stamp_ns - stay.entered_ns >= zone.loiter_ns:
                 stay.loitered = True
                 dwell = (frame.stamp_ns - stay.entered_ns) / 1e9
                 frame.events.append(self._event(frame, "loiter", zone.name, s, speed, dwell))
 
-    def _flip(self, frame: _Frame, zone: ZoneSpec, s: Sighting, stay: _Stay, speed: float) -> None:
+    def _flip(self, frame: _Frame, zone: _Zone, s: Sighting, stay: _Stay, speed: float) -> None:
         changed_at = frame.stamp_ns if stay.differs_since is None else stay.differs_since
         if stay.inside:  # exit: it was inside from entered_ns until it was first seen outside
             stay.inside = False
@@ -183,18 +247,24 @@ class ZoneEngine:
         stay.differs_since = None
 
     # 3. lines -----------------------------------------------------------------------------------
-    def _line_step(self, frame: _Frame, line: LineSpec, s: Sighting, point: XY, speed: float) -> None:
-        key = (line.name, self._object_key(frame.camera_id, s, line.frame))
+    def _line_step(self, frame: _Frame, line: _Line, s: Sighting, key: tuple, point: tuple, speed: float) -> None:
         me = (frame.camera_id, s.track_id)
-        state = self.sides.setdefault(key, _Side(observer=me))
-        if state.observer != me:
+        state = self.sides.get((line.name, key))
+        if state is None:
+            state = self.sides[(line.name, key)] = _Side(observer=me)
+        elif state.observer != me:
             return
-        a, b = (line.start[0], line.start[1]), (line.end[0], line.end[1])
-        distance = signed_distance(point, a, b)
+        point = (point[0], point[1])
+        distance = line.distance(point)
         if abs(distance) < line.hysteresis or distance == 0:
             return  # on the line, within its dead band: no side yet
         side = 1 if distance > 0 else -1
-        if state.side and side != state.side and state.last is not None and crosses_segment(state.last, point, a, b):
+        if (
+            state.side
+            and side != state.side
+            and state.last is not None
+            and crosses_segment(state.last, point, line.a, line.b)
+        ):
             direction = "in" if side > 0 else "out"
             if direction not in state.counted:
                 state.counted.add(direction)
@@ -260,7 +330,7 @@ class ZoneEngine:
         """(current zones, zones entered at least once) of one track, in the order declared."""
         current, entered = [], []
         for zone in self.zones:
-            stay = self.stays.get((zone.name, _key(camera_id, track_id, object_id, zone.frame)))
+            stay = self.stays.get((zone.name, _key(camera_id, track_id, object_id, zone.spec.frame)))
             if stay is not None and stay.inside:
                 current.append(zone.name)
             if stay is not None and stay.ever_entered:
@@ -275,11 +345,6 @@ class ZoneEngine:
         return counters, gauges
 
     # helpers -----------------------------------------------------------------------------------------
-    def _object_key(self, camera_id: str, s: Sighting, frame: str = "") -> tuple:
-        if s.object_id >= 0:
-            self.object_of[(camera_id, s.track_id)] = s.object_id
-        return _key(camera_id, s.track_id, s.object_id, frame)
-
     def _ground_point(self, camera_id: str, s: Sighting) -> tuple[str, tuple[float, float, float]] | None:
         if s.position is not None and s.position_frame:
             return s.position_frame, s.position
@@ -289,17 +354,8 @@ class ZoneEngine:
         xy = apply_homography(plane[1], anchor_point(s.box, "bottom_center"))
         return None if xy is None else (plane[0], (xy[0], xy[1], 0.0))
 
-    def _point(self, shape: ZoneSpec | LineSpec, camera_id: str, s: Sighting, ground) -> tuple | None:
-        if shape.frame == IMAGE:
-            return anchor_point(s.box, shape.anchor) if shape.camera == camera_id else None
-        if ground is None or ground[0] != shape.frame:
-            return None
-        return ground[1]
-
-    def _speed(self, key: tuple, ground, stamp_ns: int) -> float:
-        if ground is None:
-            return -1.0
-        x, y = ground[1][0], ground[1][1]
+    def _speed(self, key: tuple, position: tuple, stamp_ns: int) -> float:
+        x, y = position[0], position[1]
         last = self.speeds.get(key)
         speed = -1.0
         if last is not None and stamp_ns > last[2]:
@@ -324,19 +380,6 @@ def _key(camera_id: str, track_id: int, object_id: int, frame: str) -> tuple:
     return ("t", camera_id, track_id)
 
 
-def _wanted(labels: Iterable[str], label: str) -> bool:
-    labels = list(labels)
-    return not labels or label in labels
-
-
-def _in_zone(zone: ZoneSpec, point: tuple) -> bool:
-    xy = (point[0], point[1])
-    inside = inside_circle(xy, zone.circle) if zone.circle else inside_polygon(xy, zone.polygon)
-    if inside and zone.z_range and len(point) > 2:
-        inside = zone.z_range[0] <= point[2] <= zone.z_range[1]
-    return inside
-
-
 def _object_id(object_key: tuple) -> int:
     return object_key[1] if object_key[0] == "o" else -1
 
@@ -345,3 +388,12 @@ def _with_direction(event: ZoneEvent, direction: str) -> ZoneEvent:
     from dataclasses import replace
 
     return replace(event, direction=direction)
+
+
+def _by(items, keep, key) -> dict:
+    """``items`` that ``keep`` accepts, grouped by ``key`` (a camera or a frame), order kept."""
+    out: dict = {}
+    for item in items:
+        if keep(item):
+            out.setdefault(key(item), []).append(item)
+    return out

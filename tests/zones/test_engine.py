@@ -173,3 +173,12 @@ def test_a_name_used_twice_is_refused():
         parse_zone_settings(
             {"zones": [{"name": "a", "camera": "c", "polygon": SQUARE}], "lines": [LINE | {"name": "a"}]}
         )
+
+
+def test_the_bench_row_counts_the_same_zones_it_times():
+    """bench/zones.py's scene is real work: its tracks do enter zones and cross lines."""
+    from bench import zones as bench
+
+    eng = ZoneEngine(parse_zone_settings(bench._zone_tables()))
+    events = [e for i, f in enumerate(bench._frames(300)) for e in eng.update("cam0", i, i * 33_333_333, f)]
+    assert {e.kind for e in events} >= {"enter", "exit", "cross"}
