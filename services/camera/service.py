@@ -15,6 +15,7 @@ from msgspec import Meta
 from services.camera.lossless import EXIT_NO_CONSUMER, LosslessSender, ResumeState
 from services.camera.rgbd_publish import RGBDPublisher
 from services.camera.snapshots import Snapshots
+from services.sources.rejects import Rejected
 from services.sources.source import (
     EndOfStream,
     SourceError,
@@ -160,6 +161,7 @@ class Camera:
         """Frames made in all runs (a loop starts seq again): what --max-frames counts."""
         self.run_over = False
         """Lossless, looping: the source reached its end; the next run starts once all are retired."""
+        self._backoff = backoff_delays(0.5, s.reconnect_max_s)
         self.size = tuple(int(v) for v in s.resize.lower().split("x")) if s.resize else None
         k = self.svc.keys
         self.header_pub = self.svc.publisher(k.header(s.camera_id), m.Frame, express=True)
@@ -188,17 +190,20 @@ class Camera:
     def read(self) -> np.ndarray | None:
         """The next image, or None at the end of the source (or of its run, when looping)."""
         s, src = self.s, self.source
-        delays = backoff_delays(0.5, s.reconnect_max_s)
+        self._backoff = backoff_delays(0.5, s.reconnect_max_s)
         while not self.svc.stop_event.is_set():
             if self._finite_limit_reached():
                 return None
-            at_end = s.end_frame >= 0 and self.read_index >= s.end_frame
             try:
-                if at_end:
+                if s.end_frame >= 0 and self.read_index >= s.end_frame:
                     raise EndOfStream
                 img = src.read()
                 self.read_index += 1
+                self._mirror_side_rejects()
                 return img
+            except Rejected as exc:  # dropped at the source's validation boundary: the next one
+                self.read_index += 1
+                self._count_rejected(exc)
             except EndOfStream:
                 # A loop that yields nothing (start past the end) would spin: end instead.
                 if not s.loop or src.info.frame_count is None or self.read_index == s.start_frame:
@@ -208,23 +213,41 @@ class Camera:
                     return None
                 self.next_run()
             except SourceError as exc:
-                self.svc.counters["source_errors"] += 1
-                self.svc.info["last_error"] = str(exc)
-                self.svc.warn.warning("source", f"source error: {exc}")
-                if isinstance(src, VideoSource) and src.kind in ("stream", "webcam"):
-                    if self.sleep_until(time.monotonic() + next(delays)):
-                        return None
-                    try:
-                        src.reopen()
-                        self.svc.counters["reconnects"] += 1
-                        delays = backoff_delays(0.5, s.reconnect_max_s)
-                    except SourceError as again:
-                        self.svc.info["last_error"] = str(again)
-                elif src.info.kind == "file":
-                    # A corrupt file stays corrupt: report it and end rather than spin.
-                    self.svc.state = "error"
+                if self._source_failed(exc):
                     return None
         return None
+
+    def _source_failed(self, exc: SourceError) -> bool:
+        """Count a failed read; a stream or webcam is reopened after the next backoff delay.
+        True when reading must end: stopped, or a corrupt file (it stays corrupt: no spinning)."""
+        src = self.source
+        self.svc.counters["source_errors"] += 1
+        self.svc.info["last_error"] = str(exc)
+        self.svc.warn.warning("source", f"source error: {exc}")
+        if isinstance(src, VideoSource) and src.kind in ("stream", "webcam"):
+            if self.sleep_until(time.monotonic() + next(self._backoff)):
+                return True
+            try:
+                src.reopen()
+                self.svc.counters["reconnects"] += 1
+                self._backoff = backoff_delays(0.5, self.s.reconnect_max_s)
+            except SourceError as again:
+                self.svc.info["last_error"] = str(again)
+        elif src.info.kind == "file":
+            self.svc.state = "error"
+            return True
+        return False
+
+    def _mirror_side_rejects(self) -> None:
+        """The source's own count of what it refused on the side (depth, camera_info, records)."""
+        side = getattr(self.source, "rejects", None)
+        if side is not None:
+            self.svc.counters.update(side.counts)
+
+    def _count_rejected(self, exc: Rejected) -> None:
+        self.svc.counters[exc.counter] += 1
+        self.svc.warn.warning(exc.counter, str(exc))
+        self._mirror_side_rejects()
 
     def next_run(self) -> None:
         """A looping source starts a new run at each loop: seqs, media time and counts start again."""

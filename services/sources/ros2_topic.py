@@ -24,13 +24,16 @@ Spec: ``ros2:TOPIC[?endpoint=E[,E2]&mode=client|peer&domain=N&distro=D&type=raw|
 The newest image wins: one slot, overwritten by each sample. ``stamp_ns`` is the ROS header
 stamp of the image ``read()`` returned last, which the camera service gives its frame as capture
 time. A subscriber token (and a node token) make it visible to ``ros2 node list``/``topic info``.
+
+Every payload goes through one validation boundary, services/sources/ros2_cdr.py: a refused
+image raises ``Rejected`` from ``read()`` (the camera counts ``rejected.ros2.<reason>`` and reads
+on), a refused depth image or camera_info is counted in ``rejects``; neither ends the camera.
 """
 
 from __future__ import annotations
 
 import contextlib
 import logging
-import struct
 import threading
 import time
 from collections import Counter
@@ -42,6 +45,8 @@ import zenoh
 
 from services.ros2 import wire
 from services.ros2.node import NodeConfig, RosNode, default_domain
+from services.sources import ros2_cdr
+from services.sources.rejects import RejectCounter, Rejected
 from services.sources.source import Source, SourceError, SourceInfo
 from shared import rosmsg
 from shared.depth_pairing import DepthPairer
@@ -143,6 +148,9 @@ class Ros2Source(Source):
         self._depth_newest = -1
         self._info_sample: zenoh.Sample | None = None
         self.depth_misses: Counter[str] = Counter()
+        self.rejects = RejectCounter(log)
+        """Depth images and camera_info refused by services/sources/ros2_cdr.py (the colour
+        image's refusal is raised from ``read()``)."""
         if s.depth:
             self.depth = None
             self.node.subscriber(s.depth, rosmsg.IMAGE, wire.qos(reliable=False, depth=5), self._on_depth)
@@ -153,8 +161,9 @@ class Ros2Source(Source):
 
     def _on_depth(self, sample: zenoh.Sample) -> None:
         try:
-            stamp = rosmsg.cdr_stamp_ns(sample.payload.to_bytes()[:12])
-        except struct.error:
+            stamp = ros2_cdr.stamp_of(sample.payload.to_bytes()[:12])
+        except Rejected as exc:
+            self.rejects.add(exc)
             return
         with self._cond:
             self._pairer.add(stamp, sample)
@@ -192,15 +201,12 @@ class Ros2Source(Source):
                     " publishing?"
                 )
             sample, self._latest = self._latest, None
-        try:
-            msg = rosmsg.deserialize(sample.payload.to_bytes(), self.spec.typename, distro=self.spec.distro)
-            img = rosmsg.bgr_from_image(msg)
-        except (ValueError, IndexError, struct.error) as exc:  # what a bad CDR buffer raises
-            raise SourceError(f"{self.spec.topic}: undecodable image: {exc}") from None
-        self.stamp_ns = rosmsg.stamp_ns(msg) or None
+        # Rejected (a SourceError) goes to the camera, which counts it and reads the next image.
+        img, stamp = ros2_cdr.image(sample.payload.to_bytes(), self.spec.typename, self.spec.distro)
+        self.stamp_ns = stamp or None  # an unstamped image (0) takes the host clock
         self._read_info()
         if self.spec.depth:
-            self.depth = self._paired_depth(rosmsg.stamp_ns(msg), img.shape[1], img.shape[0])
+            self.depth = self._paired_depth(stamp, img.shape[1], img.shape[0])
         return img
 
     def _read_info(self) -> None:
@@ -208,11 +214,9 @@ class Ros2Source(Source):
         if sample is None:
             return
         try:
-            self.camera_info = rosmsg.intrinsics_of(
-                rosmsg.deserialize(sample.payload.to_bytes(), rosmsg.CAMERA_INFO, distro=self.spec.distro)
-            )
-        except (ValueError, IndexError, struct.error) as exc:
-            self._once(f"info:{exc}", "%s: unusable CameraInfo: %s", self.spec.camera_info, exc)
+            self.camera_info = ros2_cdr.camera_info(sample.payload.to_bytes(), self.spec.distro)
+        except Rejected as exc:
+            self.rejects.add(exc)
 
     def _paired_depth(self, stamp: int, width: int, height: int) -> np.ndarray | None:
         """The depth image for the colour image of ``stamp``, or None with the reason counted."""
@@ -222,11 +226,9 @@ class Ros2Source(Source):
             pairing = self._pairer.pair(stamp, width, height)
         if pairing.depth is not None:
             try:
-                depth = rosmsg.depth_from_image(
-                    rosmsg.deserialize(pairing.depth.payload.to_bytes(), rosmsg.IMAGE, distro=self.spec.distro)
-                )
-            except (ValueError, IndexError, struct.error) as exc:
-                self._once(f"depth:{exc}", "%s: unusable depth image: %s", self.spec.depth, exc)
+                depth, _ = ros2_cdr.depth_image(pairing.depth.payload.to_bytes(), self.spec.distro)
+            except Rejected as exc:
+                self.rejects.add(exc)
                 pairing = self._pairer.reject(pairing, "missing")
             else:
                 if depth.shape != (height, width):

@@ -249,3 +249,39 @@ class FakeRGBDCamera(threading.Thread):
                 k + 1,
             )
             self._put("info", self.camera_info(stamp), k + 1)
+
+
+class PayloadCamera(threading.Thread):
+    """A camera node that publishes on /cam/image_raw exactly the CDR payloads handed to
+    ``send()``, as they are: malformed ones included (what a broken or hostile node sends)."""
+
+    def __init__(self, node: FakeNode):
+        super().__init__(daemon=True)
+        self.node, self.stop, self.sent = node, threading.Event(), 0
+        token = node.endpoint_token("MP", "/cam/image_raw", IMAGE_DDS, IMAGE_HASH, "2:2:1,5:,:,:,,")
+        self.gid = xxhash.xxh3_128_intdigest(token.encode()).to_bytes(16, "little")
+        self.pub = node.session.declare_publisher(f"0/cam/image_raw/{IMAGE_DDS}/{IMAGE_HASH}")
+
+    def send(self, payload: bytes) -> None:
+        self.sent += 1
+        self.pub.put(payload, attachment=struct.pack("<qqB", self.sent, time.time_ns(), 16) + self.gid)
+
+    def run(self):
+        self.stop.wait()
+
+
+def image_payload(img: np.ndarray, stamp: int = BASE_STAMP, **fields) -> bytes:
+    """A sensor_msgs/Image bgr8 CDR payload of ``img``; ``fields`` override the Image's own
+    (width, height, step, encoding, data...), well-formed CDR whatever their values."""
+    T = TS.types
+    values = {
+        "header": ros_header(stamp, "cam_optical_frame"),
+        "height": img.shape[0],
+        "width": img.shape[1],
+        "encoding": "bgr8",
+        "is_bigendian": 0,
+        "step": img.shape[1] * 3,
+        "data": img.reshape(-1),
+        **fields,
+    }
+    return bytes(TS.serialize_cdr(T["sensor_msgs/msg/Image"](**values), "sensor_msgs/msg/Image"))

@@ -1,0 +1,146 @@
+"""The one validation boundary of ROS 2 CDR input: images, depth images and camera_info.
+
+Everything the ``ros2:`` source takes off the robot goes through here before it is used. A
+payload is refused with ``Rejected("ros2", reason, ...)`` when it is:
+
+- ``too_large``: a payload over ``MAX_CDR_BYTES``, or an image over ``shared.frames.MAX_PIXELS``
+  (raw size fields, or the size a JPEG/PNG header declares: checked before decoding);
+- ``undecodable``: not CDR of the type (rosbags' ``SerdeError``), or compressed data that does
+  not decode;
+- ``encoding``: an Image encoding we cannot convert;
+- ``size``: width, height and step that do not fit the data (or are zero);
+- ``stamp``: a header stamp that is not a time (negative seconds, nanoseconds over 1e9);
+- ``camera_info``: intrinsics that are not finite or physically possible (focal lengths out of
+  ``FOCAL_RANGE_PX``, a principal point not finite, an unknown distortion model).
+
+Pure: no Zenoh, no I/O. The work per payload is bounded by its size (one decode at most).
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+
+import cv2
+import numpy as np
+
+from services.sources.rejects import Rejected
+from shared import rosmsg
+from shared.frames import MAX_PIXELS, jpeg_dimensions
+from shared.geometry import Intrinsics
+
+EDGE = "ros2"
+MAX_CDR_BYTES = MAX_PIXELS * 4 + 65536
+"""The largest image we take (bgra8 at MAX_PIXELS) and room for its header."""
+MAX_SIDE = 16384
+DEPTH_ENCODINGS = ("16UC1", "mono16", "32FC1")
+FOCAL_RANGE_PX = (1.0, 1e6)
+"""Focal lengths in pixels a real lens has (a fisheye ~100, a long telephoto ~1e5)."""
+_DECODE_ERRORS = (ValueError, IndexError, KeyError, struct.error, UnicodeDecodeError, OverflowError)
+"""What rosbags raises besides SerdeError (an Exception, caught as one below) on a bad buffer."""
+
+
+def _deserialize(payload, typename: str, distro: str):
+    if len(payload) > MAX_CDR_BYTES:
+        raise Rejected(EDGE, "too_large", f"{len(payload)}-byte payload over the {MAX_CDR_BYTES}-byte limit")
+    try:
+        return rosmsg.deserialize(payload, typename, distro=distro)
+    except Exception as exc:  # noqa: BLE001  SerdeError is a bare Exception; nothing else is decoded here
+        raise Rejected(EDGE, "undecodable", f"{typename}: {exc}") from None
+
+
+def checked_stamp(msg) -> int:
+    """The header stamp (ns since the epoch), or Rejected when it is not a time."""
+    stamp = msg.header.stamp
+    if stamp.sec < 0 or not 0 <= stamp.nanosec < 1_000_000_000:
+        raise Rejected(EDGE, "stamp", f"header stamp {stamp.sec} s {stamp.nanosec} ns is not a time")
+    return rosmsg.stamp_ns(msg)
+
+
+def _check_raw_size(msg, depth: bool) -> None:
+    known = DEPTH_ENCODINGS if depth else rosmsg.RAW_ENCODINGS
+    if msg.encoding not in known:
+        raise Rejected(EDGE, "encoding", f"Image encoding {msg.encoding[:40]!r}: one of {', '.join(known)}")
+    w, h = int(msg.width), int(msg.height)
+    if w == 0 or h == 0 or w > MAX_SIDE or h > MAX_SIDE:
+        raise Rejected(EDGE, "size" if w == 0 or h == 0 else "too_large", f"Image {w}x{h}")
+    if w * h > MAX_PIXELS:
+        raise Rejected(EDGE, "too_large", f"Image {w}x{h} is over the {MAX_PIXELS}-pixel limit")
+
+
+def png_dimensions(data) -> tuple[int, int] | None:
+    """``(width, height)`` from a PNG's IHDR chunk, or None when it is not a PNG."""
+    head = bytes(memoryview(data)[:24])
+    if len(head) < 24 or head[:8] != b"\x89PNG\r\n\x1a\n" or head[12:16] != b"IHDR":
+        return None
+    return struct.unpack(">II", head[16:24])
+
+
+def _compressed_image(msg) -> np.ndarray:
+    size = jpeg_dimensions(msg.data) or png_dimensions(msg.data)
+    if size is None:
+        raise Rejected(EDGE, "undecodable", f"CompressedImage (format {msg.format[:40]!r}): no JPEG or PNG header")
+    if size[0] * size[1] > MAX_PIXELS or max(size) > MAX_SIDE:
+        raise Rejected(EDGE, "too_large", f"CompressedImage declares {size[0]}x{size[1]}")
+    img = cv2.imdecode(np.frombuffer(msg.data, np.uint8), cv2.IMREAD_COLOR)
+    if img is None:
+        raise Rejected(EDGE, "undecodable", f"CompressedImage (format {msg.format[:40]!r}) does not decode")
+    return img
+
+
+def _converted(convert, msg):
+    try:
+        return convert(msg)
+    except rosmsg.ImageError as exc:
+        raise Rejected(EDGE, "size", str(exc)) from None
+    except cv2.error as exc:
+        raise Rejected(EDGE, "undecodable", f"Image {msg.encoding!r}: {exc.msg}") from None
+
+
+def image(payload, typename: str, distro: str = "jazzy") -> tuple[np.ndarray, int]:
+    """BGR pixels and header stamp of an Image or CompressedImage CDR payload; else Rejected."""
+    msg = _deserialize(payload, typename, distro)
+    stamp = checked_stamp(msg)
+    if typename == rosmsg.COMPRESSED_IMAGE:
+        return _compressed_image(msg), stamp
+    _check_raw_size(msg, depth=False)
+    return _converted(rosmsg.bgr_from_image, msg), stamp
+
+
+def depth_image(payload, distro: str = "jazzy") -> tuple[np.ndarray, int]:
+    """An aligned depth Image (uint16 mm or float32 m) and its stamp; else Rejected."""
+    msg = _deserialize(payload, rosmsg.IMAGE, distro)
+    stamp = checked_stamp(msg)
+    _check_raw_size(msg, depth=True)
+    depth = _converted(rosmsg.depth_from_image, msg)
+    if depth.dtype == np.float32:
+        depth = np.where(np.isfinite(depth), depth, 0.0).astype(np.float32)  # NaN/inf: no reading
+    return depth, stamp
+
+
+def stamp_of(payload) -> int:
+    """The header stamp of a CDR payload that starts with a std_msgs/Header, without decoding the
+    rest (a callback sorting depth images by time); Rejected for a short or non-time one."""
+    try:
+        sec, nanosec = struct.unpack_from("<iI", payload, 4)
+    except struct.error:
+        raise Rejected(EDGE, "undecodable", f"{len(payload)}-byte payload has no header") from None
+    if sec < 0 or nanosec >= 1_000_000_000:
+        raise Rejected(EDGE, "stamp", f"header stamp {sec} s {nanosec} ns is not a time")
+    return sec * 1_000_000_000 + nanosec
+
+
+def camera_info(payload, distro: str = "jazzy") -> Intrinsics:
+    """The intrinsics of a sensor_msgs/CameraInfo payload, physically possible ones only."""
+    msg = _deserialize(payload, rosmsg.CAMERA_INFO, distro)
+    try:
+        intr = rosmsg.intrinsics_of(msg)
+    except ValueError as exc:
+        raise Rejected(EDGE, "camera_info", str(exc)) from None
+    lo, hi = FOCAL_RANGE_PX
+    numbers = (intr.fx, intr.fy, intr.cx, intr.cy, *intr.d)
+    if not all(math.isfinite(v) for v in numbers) or not (lo <= intr.fx <= hi and lo <= intr.fy <= hi):
+        raise Rejected(EDGE, "camera_info", f"fx {intr.fx:g} fy {intr.fy:g} cx {intr.cx:g} cy {intr.cy:g}")
+    if max(intr.width, intr.height) > MAX_SIDE or abs(intr.cx) > hi or abs(intr.cy) > hi:
+        raise Rejected(EDGE, "camera_info", f"{intr.width}x{intr.height}, cx {intr.cx:g} cy {intr.cy:g}")
+    return intr
