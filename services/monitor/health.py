@@ -1,44 +1,114 @@
-"""The monitor's ``/healthz`` verdict from what it knows of every service. Pure."""
+"""The monitor's ``/healthz`` verdict from what it knows of every service and of the frames it
+sees. Pure."""
 
 from __future__ import annotations
 
+import threading
+import time
+from collections.abc import Callable, Iterable
+
 STALLED_AFTER_S = 5.0
 """A live service whose Status heartbeat (about once a second) is this old is stalled."""
+NO_DETECTOR_AFTER_S = 5.0
+"""Frames that keep coming this long with no detector anywhere make the pipeline unhealthy."""
 FINISHED = ("end_of_stream",)
 """A service that left after saying this ended its work (a finite camera); it is not down.
 One stopped (state "stopping") is down: nothing takes its place."""
 
 
-def problems(states, now_ns: int, stalled_after_s: float = STALLED_AFTER_S) -> list[str]:
+class FramesWaiting:
+    """Since when frames have been coming with no detector to take them.
+
+    Fed with every frame header (``on_frame``) and every sign of a detector (``on_detector``:
+    its Detections, Status or liveliness); ``waiting_s`` is how long frames have kept coming
+    since the last sign, while they still come."""
+
+    def __init__(self, max_cameras: int = 64):
+        self.max_cameras = max_cameras
+        self.since_ns: int | None = None
+        self.last_ns = 0
+        self.cameras: dict[str, None] = {}  # the cameras whose frames wait, oldest first
+
+    def on_frame(self, camera_id: str, now_ns: int) -> None:
+        if self.since_ns is None:
+            self.since_ns = now_ns
+        self.last_ns = now_ns
+        if camera_id not in self.cameras and len(self.cameras) < self.max_cameras:
+            self.cameras[camera_id] = None
+
+    def on_detector(self) -> None:
+        self.since_ns = None
+        self.cameras.clear()
+
+    def waiting_s(self, now_ns: int, still_coming_s: float = STALLED_AFTER_S) -> float:
+        """Seconds frames have waited (0.0 when none wait, or none came for ``still_coming_s``)."""
+        if self.since_ns is None or (now_ns - self.last_ns) / 1e9 > still_coming_s:
+            return 0.0
+        return max(0.0, (now_ns - self.since_ns) / 1e9)
+
+
+def problems(
+    states: Iterable, now_ns: int, stalled_after_s: float = STALLED_AFTER_S, waiting: FramesWaiting | None = None
+) -> list[str]:
     """One reason per unhealthy stage, [] when every stage is fine.
 
     ``states`` are the monitor's ServiceState records (service, instance, up, changed_ns,
     last_status). A stage is down when every instance of it that was seen has gone without
     saying it finished; an instance is stalled when it holds its token but its heartbeat is
-    older than ``stalled_after_s``, or it says it is in error."""
+    older than ``stalled_after_s``, or it says it is in error. With ``waiting``: frames that
+    keep coming for ``NO_DETECTOR_AFTER_S`` while no detector was ever seen."""
     by_service: dict[str, list] = {}
     for st in states:
         by_service.setdefault(st.service, []).append(st)
     reasons = []
     for service, instances in sorted(by_service.items()):
-        live = [st for st in instances if st.up]
-        gone = [st for st in instances if not st.up and not _finished(st)]
-        if not live and gone:
-            last = max(gone, key=lambda st: st.changed_ns)
-            ago = max(0.0, (now_ns - last.changed_ns) / 1e9)
-            reasons.append(f"{service} is down ({last.instance} left {ago:.0f} s ago)")
-        for st in live:
-            status = st.last_status
-            if status is None:
-                continue
-            age = (now_ns - status.stamp_ns) / 1e9
-            if age > stalled_after_s:
-                reasons.append(f"{service} {st.instance} is stalled (no heartbeat for {age:.0f} s)")
-            elif status.state == "error":
-                error = status.info.get("last_error", "")
-                reasons.append(f"{service} {st.instance} is in error" + (f": {error}" if error else ""))
+        reasons += _stage_problems(service, instances, now_ns, stalled_after_s)
+    if waiting is not None and "detector" not in by_service:
+        waited = waiting.waiting_s(now_ns)
+        if waited > NO_DETECTOR_AFTER_S:
+            names = list(waiting.cameras)
+            cameras = ", ".join(names[:3]) + (f" and {len(names) - 3} more" if len(names) > 3 else "")
+            reasons.append(f"frames waiting with no detector for {waited:.0f} s ({cameras})")
+    return reasons
+
+
+def _stage_problems(service: str, instances: list, now_ns: int, stalled_after_s: float) -> list[str]:
+    reasons = []
+    live = [st for st in instances if st.up]
+    gone = [st for st in instances if not st.up and not _finished(st)]
+    if not live and gone:
+        last = max(gone, key=lambda st: st.changed_ns)
+        ago = max(0.0, (now_ns - last.changed_ns) / 1e9)
+        reasons.append(f"{service} is down ({last.instance} left {ago:.0f} s ago)")
+    for st in live:
+        status = st.last_status
+        if status is None:
+            continue
+        age = (now_ns - status.stamp_ns) / 1e9
+        if age > stalled_after_s:
+            reasons.append(f"{service} {st.instance} is stalled (no heartbeat for {age:.0f} s)")
+        elif status.state == "error":
+            error = status.info.get("last_error", "")
+            reasons.append(f"{service} {st.instance} is in error" + (f": {error}" if error else ""))
     return reasons
 
 
 def _finished(st) -> bool:
     return st.last_status is not None and st.last_status.state in FINISHED
+
+
+class HealthCheck:
+    """``reasons()``: why /healthz is 503 now ([] when healthy); ``lock`` guards what it reads."""
+
+    def __init__(
+        self,
+        services,
+        waiting: FramesWaiting,
+        lock: threading.Lock,
+        clock: Callable[[], int] = time.time_ns,
+    ):
+        self.services, self.waiting, self.lock, self.clock = services, waiting, lock, clock
+
+    def reasons(self) -> list[str]:
+        with self.lock:
+            return problems(self.services.by_key.values(), self.clock(), waiting=self.waiting)

@@ -15,6 +15,7 @@ from typing import Any
 from services.monitor.authority import AuthorityCounts
 from services.monitor.book import CameraBook
 from services.monitor.events_log import RecordingPointer
+from services.monitor.health import FramesWaiting
 from services.monitor.metrics import Metrics
 from services.monitor.stats import Services
 from services.monitor.tally import EventTally
@@ -39,10 +40,12 @@ class Ingest:
         tally: EventTally,
         recordings: RecordingPointer,
         metrics: Metrics,
+        waiting: FramesWaiting,
     ):
         self.decode, self.parse_service = decode, parse_service
         self.cameras, self.authority, self.services = cameras, authority, services
         self.tally, self.recordings, self.metrics = tally, recordings, metrics
+        self.waiting = waiting
         self._handlers: dict[str, Callable[[Any, int], None]] = {
             "frame": self.on_frame,
             "detections": self.on_detections,
@@ -66,6 +69,7 @@ class Ingest:
         gaps = cam.stages["frame"].seqs.gaps
         since = header.read_ns or header.stamp_ns
         cam.on_frame(header.seq, since, now, header.stream)
+        self.waiting.on_frame(cam.camera_id, now)
         self.metrics.stage(cam.camera_id, "frame", (now - since) / 1e9, cam.stages["frame"].seqs.gaps - gaps)
 
     def on_detections(self, sample: Any, now: int) -> None:
@@ -73,6 +77,7 @@ class Ingest:
         if msg is None:
             return
         cam = self._camera(msg.camera_id)
+        self.waiting.on_detector()
         if msg.skipped:  # motion gating: not looked at, not detected
             self.authority.count_skipped(msg.camera_id)
             return

@@ -23,9 +23,9 @@ from prometheus_client import (
 from prometheus_client.core import CounterMetricFamily
 from prometheus_client.registry import Collector
 
+from services.monitor.detector_counts import detector_counts, skipped
+
 LATENCY_BUCKETS = (0.005, 0.01, 0.02, 0.03, 0.05, 0.075, 0.1, 0.15, 0.2, 0.3, 0.5, 1.0, 2.0, 5.0)
-SKIPPED_PREFIX = "frames_skipped."
-"""Status counter of one camera's skipped frames: ``frames_skipped.<camera>`` (the detectors')."""
 
 disable_created_metrics()
 
@@ -125,7 +125,8 @@ class Metrics:
         )
         self.skipped = CopiedCounter(
             "visionmesh_frames_skipped",
-            "Frames a detector skipped (live: a newer one came; --motion-gate: no motion), per camera",
+            "Frames a detector did not infer (live flow: a newer one came; --motion-gate: no motion),"
+            " per camera ('' for a detector's total not split by camera)",
             ["camera", "service", "instance"],
             r,
         )
@@ -148,11 +149,11 @@ class Metrics:
         self._host = socket.gethostname()
 
     def service_status(self, status) -> None:
-        """Copy what a service's Status says: skipped frames per camera, and (on this host) its
-        process's CPU and memory."""
-        for name, value in status.counters.items():
-            if name.startswith(SKIPPED_PREFIX):
-                self.skipped.labels(name[len(SKIPPED_PREFIX) :], status.service, status.instance).set(value)
+        """Copy what a service's Status says: a detector's skipped frames per camera, and (on
+        this host) its process's CPU and memory."""
+        if status.service == "detector":
+            for camera, n in skipped(detector_counts(status.counters)).items():
+                self.skipped.labels(camera, status.service, status.instance).set(n)
         if status.host == self._host.split(".")[0] or status.host == self._host:
             usage = process_usage(status.pid)
             if usage is not None:

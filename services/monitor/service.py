@@ -10,9 +10,10 @@ event history, which a starting monitor reads back before it handles any live ev
 
 ``Monitor`` is the Zenoh shell. Its parts have no Zenoh and are each built here with what they
 need: the book of cameras (book.py), the authorities' counts (authority.py), the services
-(stats.py), the event tally (tally.py), the routing of messages to them (ingest.py), the stats
-document (report.py), the health verdict (health.py), the annotated view (view.py, fed by
-snapshot_query.py), the metrics (metrics.py) and the web server (web.py).
+(stats.py), the frames waiting for a detector and the health verdict (health.py), the event
+tally (tally.py), the routing of messages to them (ingest.py), the stats document (report.py),
+the annotated view (view.py, fed by snapshot_query.py), the metrics (metrics.py) and the web
+server (web.py).
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ import zenoh
 from services.monitor.authority import AuthorityCounts
 from services.monitor.book import CameraBook
 from services.monitor.events_log import EventsLog, RecordingPointer
-from services.monitor.health import problems as health_problems
+from services.monitor.health import FramesWaiting, HealthCheck
 from services.monitor.ingest import Ingest
 from services.monitor.limits import EventRing, LabelCap, Refused
 from services.monitor.metrics import Metrics
@@ -69,6 +70,7 @@ class Monitor(RunEnd):
         self.events = EventRing(s.recent_events, int(s.recent_events_mb * 2**20), int(s.max_thumbnail_kb * 1024))
         self.log = EventsLog(s.events_log, int(s.events_log_max_mb * 1024 * 1024)) if s.events_log else None
         self.recordings = RecordingPointer()  # where each logged event is in a running recording
+        self.waiting = FramesWaiting(s.max_cameras)
         self.authority = AuthorityCounts(self.book, s.max_cameras)
         self.tally = EventTally(self.book, self.events, self.metrics, self.log, self.recordings, self.svc.counters)
         self.ingest = Ingest(
@@ -80,7 +82,9 @@ class Monitor(RunEnd):
             self.tally,
             self.recordings,
             self.metrics,
+            self.waiting,
         )
+        self.checks = HealthCheck(self.services, self.waiting, self.lock)
         self.report = StatsReport(self.book, self.authority, self.services, self.lock)
         fetch = SnapshotQuery(session, self.keys, self.svc.counters)
         self.view = AnnotatedView(self.book, self.lock, fetch, s.view_fps, self.svc.guard, self.svc.stop_event)
@@ -108,8 +112,7 @@ class Monitor(RunEnd):
 
     def health(self) -> list[str]:
         """Why /healthz is 503: each stage down or stalled ([] when healthy)."""
-        with self.lock:
-            return health_problems(self.services.by_key.values(), time.time_ns())
+        return self.checks.reasons()
 
     def recent_events(self) -> list[m.TrackEvent]:
         with self.lock:

@@ -8,6 +8,7 @@ import threading
 from services.monitor.authority import AuthorityCounts
 from services.monitor.book import CameraBook
 from services.monitor.events_log import RecordingPointer
+from services.monitor.health import FramesWaiting, HealthCheck
 from services.monitor.ingest import Ingest
 from services.monitor.limits import EventRing, LabelCap
 from services.monitor.metrics import Metrics
@@ -29,6 +30,8 @@ class Parts:
         self.metrics = Metrics()
         self.recent = EventRing(100, 2**20, 2**16)
         self.recordings = RecordingPointer()
+        self.now_ns = 0
+        self.waiting = FramesWaiting(max_cameras)
         self.authority = AuthorityCounts(self.book, max_cameras)
         self.tally = EventTally(self.book, self.recent, self.metrics, None, self.recordings, self.counters)
         self.ingest = Ingest(
@@ -40,7 +43,9 @@ class Parts:
             self.tally,
             self.recordings,
             self.metrics,
+            self.waiting,
         )
+        self.health = HealthCheck(self.services, self.waiting, self.lock, clock=lambda: self.now_ns)
         self.report = StatsReport(self.book, self.authority, self.services, self.lock)
 
     def feed(self, kind: str, item, now: int = 0) -> None:
