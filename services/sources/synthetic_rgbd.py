@@ -28,11 +28,13 @@ class Figure:
     height_m: float = 1.7
     swing: tuple[float, float, float] = (0.0, 0.0, 0.0)  # amplitude of a back-and-forth, metres
     period_s: float = 10.0
+    velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)  # a straight walk, m/s
 
     def at(self, t_s: float) -> np.ndarray:
-        """The centre at time ``t_s``: ``position + swing * sin(2 pi t / period_s)``."""
+        """The centre at time ``t_s``: ``position + velocity * t + swing * sin(2 pi t / period_s)``."""
         phase = math.sin(2 * math.pi * t_s / self.period_s)
-        return np.asarray(self.position, np.float64) + np.asarray(self.swing, np.float64) * phase
+        walked = np.asarray(self.velocity, np.float64) * t_s
+        return np.asarray(self.position, np.float64) + walked + np.asarray(self.swing, np.float64) * phase
 
 
 @dataclass(frozen=True)
@@ -87,7 +89,7 @@ class Scene:
         colour, depth = self._distort(ideal, ideal_z)
         return colour, self._sensor(depth, frame_index), sorted(truths, key=lambda t: t.index)
 
-    def _outline_box(self, opt: np.ndarray, size: tuple[float, float]) -> tuple[float, ...]:
+    def _outline_box(self, opt: np.ndarray, size: tuple[float, float]) -> tuple[float, float, float, float]:
         """The bounding box of the billboard's outline as the lens images it (cv2.projectPoints)."""
         s = np.linspace(-0.5, 0.5, 21)
         edge = np.concatenate(

@@ -21,10 +21,13 @@ from __future__ import annotations
 import bisect
 from collections import Counter
 from dataclasses import dataclass, field
+from typing import Literal, cast
 
 import numpy as np
 
 __all__ = ["CameraFusion", "FusedEvent"]
+
+EventKind = Literal["new", "update", "end"]  # as shared.messages.EventKind
 
 
 HISTORY_NS = 60_000_000_000
@@ -83,7 +86,7 @@ class _Object:
 class FusedEvent:
     """An object of several cameras appearing, updated or ending."""
 
-    kind: str  # "new" | "update" | "end"
+    kind: EventKind
     object_id: int
     cameras: tuple[str, ...]  # every camera that saw the object, first one first
 
@@ -122,11 +125,11 @@ class CameraFusion:
         if positions is None:
             positions = np.full((n, 3), np.nan)
         positions = np.asarray(positions, np.float64).reshape(n, 3)
-        finite = np.isfinite(positions).all(axis=1).tolist()
+        finite = cast(list[bool], np.isfinite(positions).all(axis=1).tolist())
         if velocities is None:
             velocities = np.full((n, 3), np.nan)
         velocities = np.asarray(velocities, np.float64).reshape(n, 3)
-        moving = np.isfinite(velocities).all(axis=1).tolist()
+        moving = cast(list[bool], np.isfinite(velocities).all(axis=1).tolist())
         self.active |= any(finite)
         candidates = self._candidates(camera_id, int(stamp_ns)) if any(finite) else None
         out = []
@@ -165,12 +168,11 @@ class CameraFusion:
         if oid is None:
             return None
         obj = self._objects[oid]
-        if kind == "new":
-            kind = "update" if obj.announced else "new"
-            obj.announced = True
-        elif kind == "end":
+        if kind == "end":
             return self._end(obj, key)
-        return FusedEvent(kind, oid, tuple(obj.cameras))
+        fused: EventKind = "new" if kind == "new" and not obj.announced else "update"
+        obj.announced |= kind == "new"
+        return FusedEvent(fused, oid, tuple(obj.cameras))
 
     def _end(self, obj: _Object, key: tuple[str, int]) -> FusedEvent:
         """A track of ``obj`` ended: the object's ``end`` if it was the last, else an absorbed

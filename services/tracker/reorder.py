@@ -1,4 +1,5 @@
-"""Put detections from several detector replicas back in seq order, in a bounded window.
+"""Put detections from several detector replicas back in seq order, in a bounded window; and
+the frames of several cameras in media-time order before fusion (``MediaTimeOrder``).
 
 Pure and I/O-free. Each replica publishes in its own order, so once every replica heard from
 recently has gone past a missing seq, that seq will never come (live flow skipped it) and it is
@@ -11,6 +12,7 @@ of waiting for, or dropping as late, every seq of the run it left.
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, field
 
 
@@ -90,25 +92,28 @@ class Reorderer:
         """The items now ready, in seq order: those next in sequence, and those past a gap given
         up on (live: every recent source is past it; too many held; or the oldest held
         ``max_delay_s``). Gaps given up on are counted in ``stats.gaps``."""
-        ready = []
+        ready: list = []
         if self.next_seq is None and (not self._buffer or not self._start(now)):
             return ready
+        next_seq = self.next_seq
+        assert next_seq is not None  # _start chose it
         while self._buffer:
-            if self.next_seq in self._buffer:
-                ready.append(self._buffer.pop(self.next_seq)[1])
-                self.next_seq += 1
+            if next_seq in self._buffer:
+                ready.append(self._buffer.pop(next_seq)[1])
+                next_seq += 1
                 continue
             oldest = min(t for t, _ in self._buffer.values())
             if (
-                self._gap_is_dead(now, self.next_seq)
+                self._gap_is_dead(now, next_seq)
                 or len(self._buffer) > self.max_count
                 or now - oldest >= self.max_delay_s
             ):
                 first = min(self._buffer)
-                self.stats.gaps += first - self.next_seq
-                self.next_seq = first
+                self.stats.gaps += first - next_seq
+                next_seq = first
                 continue
             break
+        self.next_seq = next_seq
         return ready
 
     def flush(self) -> list:
@@ -122,3 +127,99 @@ class Reorderer:
     def pending(self) -> int:
         """How many items are held."""
         return len(self._buffer)
+
+
+@dataclass
+class MediaOrderStats:
+    """What a MediaTimeOrder has counted."""
+
+    late: int = 0
+    """Items older than what was already released (a camera that joined late): applied anyway."""
+    waited_out: int = 0
+    """Releases that gave up waiting for a silent camera (``max_wait_s`` or ``max_count``)."""
+
+
+@dataclass
+class MediaTimeOrder:
+    """Frames of several cameras, released in media-time order, so that fusion sees the same
+    sequence of observations whatever the order they arrived in: lossless fusion is then
+    deterministic on every machine and layout.
+
+    Pure and I/O-free. Each camera's items must be pushed in its own order (its seq order,
+    after its ``Reorderer``), in which its media stamps rise. The item with the lowest
+    (stamp, camera) is released once every camera that is waited for (heard from, or named in
+    ``expect``, and not ``end``-ed) has an item held, since none of them can then send an
+    older one; otherwise once the oldest held item waited ``max_wait_s``, or more than
+    ``max_count`` are held (the wait is bounded: a silent camera delays the others at most
+    that long). An item older than one already released is counted ``late`` and released at
+    once, never dropped.
+    """
+
+    max_wait_s: float = 1.0
+    max_count: int = 1024
+    stats: MediaOrderStats = field(default_factory=MediaOrderStats)
+    _held: dict[str, deque[tuple[int, float, object]]] = field(default_factory=dict)
+    _ended: set[str] = field(default_factory=set)
+    _released_ns: int | None = None
+
+    def expect(self, camera_id: str) -> None:
+        """Wait for this camera too, from now on (until it sends, ends or the wait runs out)."""
+        self._held.setdefault(camera_id, deque())
+        self._ended.discard(camera_id)
+
+    def push(self, camera_id: str, stamp_ns: int, item, now: float) -> list:
+        """Hold ``item`` (of ``camera_id``, media time ``stamp_ns``); returns the items now
+        ready, in media-time order."""
+        self._ended.discard(camera_id)
+        if self._released_ns is not None and stamp_ns < self._released_ns:
+            self.stats.late += 1
+            return [item, *self.pop_ready(now)]
+        self._held.setdefault(camera_id, deque()).append((int(stamp_ns), now, item))
+        return self.pop_ready(now)
+
+    def end(self, camera_id: str, now: float) -> list:
+        """The camera sends no more (end of stream, forgotten): no longer waited for."""
+        self._ended.add(camera_id)
+        return self.pop_ready(now)
+
+    def forget(self, camera_id: str) -> list:
+        """Drop the camera, releasing what it still held (in order with the others' next)."""
+        ready = [item for _, _, item in self._held.pop(camera_id, ())]
+        self._ended.discard(camera_id)
+        return ready
+
+    def pop_ready(self, now: float) -> list:
+        """The items now ready, in (stamp, camera) order."""
+        ready: list = []
+        while True:
+            heads = [(q[0][0], cam) for cam, q in self._held.items() if q]
+            if not heads:
+                return ready
+            stamp, cam = min(heads)
+            waiting = any(not q and c not in self._ended for c, q in self._held.items())
+            if waiting:
+                oldest = min(q[0][1] for q in self._held.values() if q)
+                if now - oldest < self.max_wait_s and self.pending() <= self.max_count:
+                    return ready
+                self.stats.waited_out += 1
+            ready.append(self._held[cam].popleft()[2])
+            self._released_ns = stamp
+
+    def flush(self) -> list:
+        """Everything held, in media-time order (the end of the tracker)."""
+        held = sorted((stamp, cam, i) for cam, q in self._held.items() for i, (stamp, _, _) in enumerate(q))
+        ready = [self._held[cam][i][2] for _, cam, i in held]
+        for q in self._held.values():
+            q.clear()
+        if held:
+            self._released_ns = held[-1][0]
+        return ready
+
+    def pending(self) -> int:
+        """How many items are held."""
+        return sum(len(q) for q in self._held.values())
+
+    def held(self, camera_id: str) -> list:
+        """The camera's items still held, oldest first: not applied yet, so not to be
+        acknowledged or checkpointed as done."""
+        return [item for _, _, item in self._held.get(camera_id, ())]

@@ -65,7 +65,9 @@ class Spatial:
         pos, vel = motion.update(msg.stamp_ns, ids, observed)
         motion.forget(removed)
         classes = [t.class_id for t in tracks]
-        object_ids = self._fusion(cam).observe(cam, msg.stamp_ns, ids, classes, pos, vel)
+        fusion = self._fusion(cam)
+        assert fusion is not None  # the camera's frame was set above
+        object_ids = fusion.observe(cam, msg.stamp_ns, ids, classes, pos, vel)
         known = np.isfinite(pos).all(axis=1).tolist()
         moving = np.isfinite(vel).all(axis=1).tolist()
         for t, p, v, oid, det, has_p, has_v in zip(
