@@ -55,7 +55,8 @@ def problems(
     ``states`` are the monitor's ServiceState records (service, instance, up, changed_ns,
     last_status). A stage is down when every instance of it that was seen has gone without
     saying it finished; an instance is stalled when it holds its token but its heartbeat is
-    older than ``stalled_after_s``, or it says it is in error. With ``waiting``: frames that
+    older than ``stalled_after_s``, or it says it is in error. An instance still starting
+    (``state == "starting"``, with ``info["starting"]``) is not healthy yet, never down. With ``waiting``: frames that
     keep coming for ``NO_DETECTOR_AFTER_S`` while no detector was ever seen."""
     by_service: dict[str, list] = {}
     for st in states:
@@ -73,12 +74,13 @@ def problems(
 
 
 def _stage_problems(service: str, instances: list, now_ns: int, stalled_after_s: float) -> list[str]:
-    reasons = []
-    live = [st for st in instances if st.up]
-    gone = [st for st in instances if not st.up and not _finished(st)]
-    if not live and gone:
-        last = max(gone, key=lambda st: st.changed_ns)
-        ago = max(0.0, (now_ns - last.changed_ns) / 1e9)
+    starting = [st for st in instances if _starting(st, now_ns, stalled_after_s)]
+    live = [st for st in instances if st.up and not any(st is s for s in starting)]
+    gone = [st for st in instances if not st.up and not any(st is s for s in starting) and not _finished(st)]
+    reasons = [f"{service} {st.instance} is starting" + _said(st.last_status.info.get("starting")) for st in starting]
+    if not live and not starting and gone:
+        last = max(gone, key=_left_ns)
+        ago = max(0.0, (now_ns - _left_ns(last)) / 1e9)
         reasons.append(f"{service} is down ({last.instance} left {ago:.0f} s ago)")
     for st in live:
         status = st.last_status
@@ -91,6 +93,22 @@ def _stage_problems(service: str, instances: list, now_ns: int, stalled_after_s:
             error = status.info.get("last_error", "")
             reasons.append(f"{service} {st.instance} is in error" + (f": {error}" if error else ""))
     return reasons
+
+
+def _said(phrase: str | None) -> str:
+    return f": {phrase}" if phrase else ""
+
+
+def _starting(st, now_ns: int, stalled_after_s: float) -> bool:
+    """Still starting (model loading, tracker warming): its heartbeat says so and is recent; a
+    starting one whose heartbeat stopped never came up, and counts as gone."""
+    status = st.last_status
+    return status is not None and status.state == "starting" and (now_ns - status.stamp_ns) / 1e9 <= stalled_after_s
+
+
+def _left_ns(st) -> int:
+    """When it went: its token's withdrawal, or (one that never had a token) its last heartbeat."""
+    return st.changed_ns or (st.last_status.stamp_ns if st.last_status is not None else 0)
 
 
 def _finished(st) -> bool:

@@ -276,9 +276,9 @@ class ServiceState:
 
     def snapshot(self) -> dict:
         """The instance, JSON-ready: up or down, restarts, and its last Status's state, host,
-        counters and gauges."""
+        counters and gauges; one still starting also says what it is doing (``starting``)."""
         st = self.last_status
-        return {
+        out = {
             "service": self.service,
             "instance": self.instance,
             "up": self.up,
@@ -289,6 +289,9 @@ class ServiceState:
             "counters": dict(st.counters) if st is not None else {},
             "gauges": {k: round(v, 3) for k, v in st.gauges.items()} if st is not None else {},
         }
+        if st is not None and st.state == "starting":
+            out["starting"] = st.info.get("starting", "")
+        return out
 
 
 class Services:

@@ -7,6 +7,14 @@ def _f(v, digits=1) -> str:
     return "-" if v is None else (f"{v:.{digits}f}" if isinstance(v, float) else str(v))
 
 
+def service_state(s: dict) -> str:
+    """A service's state as shown: ``starting: loading the model`` while it starts (it is not down
+    then, token or not), its state while it is up, ``DOWN`` otherwise."""
+    if s.get("state") == "starting":
+        return "starting" + (f": {s['starting']}" if s.get("starting") else "")
+    return s.get("state", "") if s.get("up") else "DOWN"
+
+
 def stats_table(stats: dict) -> str:
     lines = []
     for cam, c in sorted(stats.get("cameras", {}).items()):
@@ -31,7 +39,7 @@ def stats_table(stats: dict) -> str:
     if services:
         lines.append(f"{'service':<10}{'instance':<22}{'state':<15}{'restarts':>9}{'decode errors':>15}")
         for s in services:
-            state = s.get("state", "") if s.get("up") else "DOWN"
+            state = service_state(s)
             lines.append(
                 f"{s['service']:<10}{s['instance']:<22}{state:<15}{s.get('restarts', 0):>9}"
                 f"{s.get('counters', {}).get('decode_errors', 0):>15}"
