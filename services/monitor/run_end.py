@@ -15,13 +15,29 @@ from __future__ import annotations
 
 import json
 import sys
+import threading
 import time
+from collections.abc import Callable
 
+from services.monitor.run_summary import build_summary, object_events, summary_lines
+from services.monitor.settings import MonitorSettings
 from services.monitor.stats import CameraStats
+from shared.service import Service
 
 
 class RunEnd:
     """The monitor's main loop and end-of-run summary (a mixin of Monitor)."""
+
+    # What Monitor provides (annotations only: nothing is defined here).
+    s: MonitorSettings
+    svc: Service
+    lock: threading.Lock
+    cameras: dict[str, CameraStats]
+    tracker_counts: dict[str, dict]
+    end_seen_ns: dict[str, int]
+    summary_written: bool
+    start: Callable[[], None]
+    snapshot: Callable[[], dict]
 
     def run(self) -> int:
         """Serve until stopped, or, with ``--exit-at-end``, until every finite run is summarised."""
@@ -58,46 +74,17 @@ class RunEnd:
         """The last frame is tracked: we saw its tracks, or the tracker says so (a monitor that
         restarted late)."""
         told = self.tracker_counts.get(cam.camera_id, {}).get("tracked", -1)
-        return cam.finished() or told >= cam.end_of_stream_seq + 1
+        return cam.finished() or (cam.end_of_stream_seq is not None and told >= cam.end_of_stream_seq + 1)
 
     def write_summary(self) -> dict:
         """Print each camera's end-of-run summary, write it to ``--summary-json`` if set, return it."""
         self.summary_written = True
         snap = self.snapshot()
-        summary = {
-            "cameras": {
-                cid: {
-                    k: c[k]
-                    for k in (
-                        "frames_in",
-                        "frames_detected",
-                        "frames_tracked",
-                        "lost",
-                        "unique",
-                        "latency_ms",
-                        "inference_ms",
-                        "events",
-                    )
-                }
-                for cid, c in snap["cameras"].items()
-            }
-        }
         with self.lock:
-            summary["objects"] = object_events(self.cameras.values())
-        summary["unique"] = unique_total(summary["cameras"].values())
-        for cid, c in summary["cameras"].items():
-            print(
-                f"summary {cid}: frames in {c['frames_in']}, detected {c['frames_detected']},"
-                f" tracked {c['frames_tracked']}, lost {c['lost']}, unique {c['unique']},"
-                f" e2e p50/p95/p99 ms {c['latency_ms'].get('tracks', {})}",
-                flush=True,
-            )
-        objects = summary["objects"]
-        print(
-            f"summary: unique {summary['unique']} across cameras, objects new {objects['new']},"
-            f" end {objects['end']}, without an end {objects['without_end']}",
-            flush=True,
-        )
+            objects = object_events(self.cameras.values())
+        summary = build_summary(snap, objects, [])
+        for line in summary_lines(summary):
+            print(line, flush=True)
         if self.s.summary_json:
             with open(self.s.summary_json, "w") as f:
                 json.dump(summary, f, indent=2)
@@ -112,21 +99,3 @@ class RunEnd:
             sys.stdout.flush()
         else:
             self.svc.log.info("stats\n%s", text)
-
-
-def object_events(cameras) -> dict[str, int]:
-    """``new`` and ``end`` events of every camera together, and how many objects have no end
-    yet: each object (fused across cameras or not) has one of each, wherever they fell."""
-    new = sum(c.events.get("new", 0) for c in cameras)
-    end = sum(c.events.get("end", 0) for c in cameras)
-    return {"new": new, "end": end, "without_end": new - end}
-
-
-def unique_total(cameras) -> dict[str, int]:
-    """Unique objects per label over every camera: the tracker counts a fused object for the
-    camera that saw it first only, so the sum counts it once."""
-    total: dict[str, int] = {}
-    for c in cameras:
-        for label, n in c.get("unique", {}).items():
-            total[label] = total.get(label, 0) + n
-    return dict(sorted(total.items()))

@@ -9,7 +9,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from services.monitor.run_end import object_events, unique_total
+from services.monitor.run_summary import object_events, unique_total
 from services.tracker.fusion import CameraFusion
 from services.up.verdict import problems, verdict
 

@@ -1,0 +1,125 @@
+"""A finite run's summary from the monitor's stats document. Pure, no I/O.
+
+Frames are counted honestly, each in one place (#27): ``frames_detected`` (inferred),
+``frames_gate_skipped`` (the motion gate said nothing moved: published as a skipped Detections,
+tracked, never inferred) and ``frames_dropped`` (live flow replaced a stale frame: never
+published). They come from the detectors' Status counters (services/monitor/detector_counts.py),
+per camera where the detector splits them, and from what the monitor saw itself, whichever is
+more (a restarted monitor missed some). ``lost`` is what none of them explains.
+
+Objects are counted per fused object: one object seen by several cameras has one ``new`` and one
+``end`` in all, possibly on two cameras (a handover), so they are summed over every camera.
+"""
+
+from __future__ import annotations
+
+from services.monitor.detector_counts import ALL_CAMERAS, detector_counts
+
+CAMERA_KEYS = (
+    "frames_in",
+    "frames_detected",
+    "frames_gate_skipped",
+    "frames_dropped",
+    "frames_tracked",
+    "lost",
+    "unique",
+    "latency_ms",
+    "inference_ms",
+    "events",
+)
+
+
+def object_events(cameras) -> dict[str, int]:
+    """``new`` and ``end`` events of every camera (CameraStats) together, and how many objects
+    have no end yet: each object (fused across cameras or not) has one of each, wherever they fell."""
+    new = sum(c.events.get("new", 0) for c in cameras)
+    end = sum(c.events.get("end", 0) for c in cameras)
+    return {"new": new, "end": end, "without_end": new - end}
+
+
+def unique_total(cameras) -> dict[str, int]:
+    """Unique objects per label over every camera's summary: the tracker counts a fused object
+    for the camera that saw it first only, so the sum counts it once."""
+    total: dict[str, int] = {}
+    for c in cameras:
+        for label, n in c.get("unique", {}).items():
+            total[label] = total.get(label, 0) + n
+    return dict(sorted(total.items()))
+
+
+def detector_totals(services: list[dict]) -> dict[str, dict[str, int]]:
+    """Every detector instance's three counts, summed by camera (``ALL_CAMERAS``: not split)."""
+    out: dict[str, dict[str, int]] = {}
+    for svc in services:
+        if svc.get("service") != "detector":
+            continue
+        for quantity, by_camera in detector_counts(svc.get("counters", {})).items():
+            into = out.setdefault(quantity, {})
+            for camera, n in by_camera.items():
+                into[camera] = into.get(camera, 0) + n
+    return out
+
+
+def frame_counts(camera_id: str, cam: dict, detectors: dict[str, dict[str, int]], only_camera: bool) -> dict:
+    """A camera's frames detected, gate-skipped, dropped and lost, from its stats entry ``cam``
+    and the detectors' counts (an unsplit total is this camera's only when it is the only one)."""
+
+    def told(quantity: str) -> int:
+        by_camera = detectors.get(quantity, {})
+        return by_camera.get(camera_id, by_camera.get(ALL_CAMERAS, 0) if only_camera else 0)
+
+    gate_skipped = max(told("frames_gate_skipped"), cam.get("frames_skipped", 0))
+    dropped = told("frames_dropped")
+    seen = cam.get("stages", {}).get("detections", {}).get("frames", 0)  # skipped ones not counted
+    tracked = cam.get("frames_tracked", 0)
+    # The tracker tracks the gate's skipped frames too: what it tracked beyond them was inferred.
+    detected = max(seen, told("frames_detected"), tracked - gate_skipped)
+    frames_in = cam.get("frames_in", 0)
+    expected = cam["end_of_stream_seq"] + 1 if cam.get("end_of_stream_seq") is not None else frames_in
+    return {
+        "frames_detected": detected,
+        "frames_gate_skipped": gate_skipped,
+        "frames_dropped": dropped,
+        "lost": {
+            "frame": expected - frames_in,
+            "detections": max(0, frames_in - detected - gate_skipped - dropped),
+            "tracks": max(0, detected + gate_skipped - tracked),
+        },
+    }
+
+
+def build_summary(snapshot: dict, objects: dict[str, int], problems: list[str]) -> dict:
+    """The summary of a finite run: each camera's counts, objects over every camera, the unique
+    count across cameras, and the ``problems`` that make it incomplete whatever it counted."""
+    detectors = detector_totals(snapshot.get("services", []))
+    cams = snapshot.get("cameras", {})
+    per_camera = {}
+    for cid, c in cams.items():
+        merged = {**c, **frame_counts(cid, c, detectors, len(cams) == 1)}
+        per_camera[cid] = {k: merged[k] for k in CAMERA_KEYS if k in merged}
+    return {
+        "cameras": per_camera,
+        "objects": objects,
+        "unique": unique_total(per_camera.values()),
+        "problems": problems,
+    }
+
+
+def summary_lines(summary: dict) -> list[str]:
+    """What the monitor prints at the end of a finite run: a line per camera, one for the objects
+    and one per problem."""
+    lines = []
+    for cid, c in summary["cameras"].items():
+        lines.append(
+            f"summary {cid}: frames in {c.get('frames_in')}, detected {c.get('frames_detected')},"
+            f" gate-skipped {c.get('frames_gate_skipped')}, dropped {c.get('frames_dropped')},"
+            f" tracked {c.get('frames_tracked')}, lost {c.get('lost')}, unique {c.get('unique')},"
+            f" e2e p50/p95/p99 ms {c.get('latency_ms', {}).get('tracks', {})}"
+        )
+    objects = summary["objects"]
+    lines.append(
+        f"summary: unique {summary['unique']} across cameras; objects new {objects['new']},"
+        f" end {objects['end']}, without an end {objects['without_end']}"
+    )
+    lines += [f"summary: {problem}" for problem in summary.get("problems", [])]
+    return lines
