@@ -30,8 +30,10 @@ Stable interface (the bridge, the ROS camera source and the MCAP recorder use ex
 - ``depth_from_image(msg)`` an aligned depth Image as uint16 mm or float32 m;
   ``intrinsics_of(msg)`` a sensor_msgs/CameraInfo as ``shared.geometry.Intrinsics``;
   ``cdr_stamp_ns(buf)`` the header stamp of a CDR message that starts with a std_msgs/Header.
+- ``diagnostics_msg(status, *, distro)`` a Status as ``diagnostic_msgs/msg/DiagnosticArray``;
+  ``string_msg(text, *, distro)`` a ``std_msgs/msg/String``.
 - Type names: ``IMAGE``, ``COMPRESSED_IMAGE``, ``DETECTION2D_ARRAY``, ``DETECTION3D_ARRAY``,
-  ``IMAGE_ANNOTATIONS``, ``TF_MESSAGE``, ``CAMERA_INFO``; ``ImageError`` for an image
+  ``IMAGE_ANNOTATIONS``, ``TF_MESSAGE``, ``CAMERA_INFO``, ``DIAGNOSTIC_ARRAY``, ``STRING``; ``ImageError`` for an image
   ``bgr_from_image`` or ``depth_from_image`` cannot convert.
 
 Every function takes ``distro`` (default ``"jazzy"``); Humble, Jazzy and Kilted share these
@@ -64,6 +66,8 @@ DETECTION3D_ARRAY = "vision_msgs/msg/Detection3DArray"
 IMAGE_ANNOTATIONS = "foxglove_msgs/msg/ImageAnnotations"
 TF_MESSAGE = "tf2_msgs/msg/TFMessage"
 CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
+DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
+STRING = "std_msgs/msg/String"
 MSG_DIR = Path(__file__).with_name("ros_msgs")
 _BOX_COLORS = [
     (0.90, 0.10, 0.29),
@@ -309,6 +313,33 @@ def annotations_msg(result: m.Detections | m.Tracks, *, distro: str = "jazzy"):
             )
         )
     return t(IMAGE_ANNOTATIONS)(circles=[], points=boxes, texts=texts)
+
+
+_LEVELS = {"error": 2, "stopping": 3, "starting": 1}
+"""DiagnosticStatus level of a service state (OK=0, WARN=1, ERROR=2, STALE=3); others are OK."""
+
+
+def diagnostics_msg(status: m.Status, *, distro: str = "jazzy"):
+    """A DiagnosticArray of one DiagnosticStatus: ``name`` ``<service>/<instance>``, ``message``
+    the state, ``hardware_id`` the host, ``values`` ``counters.<k>``, ``gauges.<k>`` and
+    ``info.<k>`` as strings (what Foxglove's Diagnostics panels and ``rqt_runtime_monitor`` show)."""
+    t = functools.partial(_t, distro)
+    kv = t("diagnostic_msgs/msg/KeyValue")
+    values = [kv(key=f"counters.{k}", value=str(v)) for k, v in status.counters.items()]
+    values += [kv(key=f"gauges.{k}", value=repr(float(v))) for k, v in status.gauges.items()]
+    values += [kv(key=f"info.{k}", value=str(v)) for k, v in status.info.items()]
+    entry = t("diagnostic_msgs/msg/DiagnosticStatus")(
+        level=_LEVELS.get(status.state, 0),
+        name=f"{status.service}/{status.instance}",
+        message=status.state,
+        hardware_id=status.host,
+        values=values,
+    )
+    return t(DIAGNOSTIC_ARRAY)(header=header(status.stamp_ns, "", distro=distro), status=[entry])
+
+
+def string_msg(text: str, *, distro: str = "jazzy"):
+    return _t(distro, STRING)(data=text)
 
 
 # -- ROS -> visionmesh ---------------------------------------------------------------------------

@@ -1,31 +1,37 @@
 """The one conversion path from visionmesh messages to the channels of a recording or a live view.
 
 A ``Mirror`` owns foxglove-sdk channels in one ``foxglove.Context``; whatever sinks that context
-has (an MCAP file, the Foxglove WebSocket server, or both) get the same channels:
+has (an MCAP file, the Foxglove WebSocket server, or both) get the same channels. By default every
+channel is ROS 2 (``cdr`` with its ``ros2msg`` schema and ``offered_qos_profiles``), so that a
+recording is a valid ROS 2 bag (``tests/recording/test_rosbag2_rules.py``):
 
-- **exact**: every message under its Zenoh key, as received (``msgpack``; raw bytes for a
-  payload that is no visionmesh message), so that ``visionmesh play`` and the replay source give
-  back exactly what was published. The channel metadata names the wire encoding and schema; the
-  file's ``visionmesh`` metadata record holds the JSON Schema of every message.
-- **ROS 2** (profile ``ros2``: ``cdr``, ``ros2msg`` schema, ``offered_qos_profiles``):
-  ``/<cam>/image_raw`` (``sensor_msgs/Image``) or ``/<cam>/image_raw/compressed``
-  (``CompressedImage``), ``/<cam>/detections`` and ``/<cam>/tracks``
-  (``vision_msgs/Detection2DArray``), ``/<cam>/annotations`` (``foxglove_msgs/ImageAnnotations``
-  from the tracks, stamped like the image), ``/<cam>/depth/image_raw`` (``sensor_msgs/Image``,
-  ``16UC1`` mm or ``32FC1`` m, aligned to the image) and ``/<cam>/camera_info``
-  (``sensor_msgs/CameraInfo``); all with ``frame_id`` the camera id, as the image.
-- **JSON** for Foxglove's Plot and Raw Messages panels: ``/stats/<service>/<instance>`` (a
-  Status' state, counters and gauges) and ``/<cam>/events`` (TrackEvents without thumbnails).
+- ``/<cam>/image_raw`` (``sensor_msgs/Image``) or ``/<cam>/image_raw/compressed``
+  (``CompressedImage``): see ``Images`` for what is stored;
+- ``/<cam>/detections`` and ``/<cam>/tracks`` (``vision_msgs/Detection2DArray``),
+  ``/<cam>/annotations`` (``foxglove_msgs/ImageAnnotations`` from the tracks, stamped like the
+  image);
+- with depth: ``/<cam>/depth/image_raw`` (``sensor_msgs/Image``, ``16UC1`` mm or ``32FC1`` m),
+  ``/<cam>/camera_info`` (``sensor_msgs/CameraInfo``), ``/tf_static`` (``tf2_msgs/TFMessage``,
+  transient local, each camera's base -> optical transform) and, once the camera's CameraInfo has
+  come, ``/<cam>/detections_3d`` and ``/<cam>/tracks_3d`` (``vision_msgs/Detection3DArray``);
+- ``/stats/<service>/<instance>`` (``diagnostic_msgs/DiagnosticArray``: state, counters, gauges,
+  info) and ``/<cam>/events`` (``std_msgs/String``, a TrackEvent as JSON without its thumbnail).
 
-In a file the exact and JSON channels have no schema record (schema id 0): rosbags' reader and
-ROS tools accept a schemaless channel but reject a ``jsonschema`` one in a ROS 2 bag. Over the
-Foxglove WebSocket protocol, which requires a schema for JSON, the JSON channels have their
-JSON Schema (``json_schemas=True``).
+``frame_id``s follow ``services/ros2/frames.py``, as the ROS 2 bridge's.
+
+``exact=True`` (``visionmesh record --exact``) adds every received message under its Zenoh key as
+it came (``msgpack``, schemaless; raw bytes for a payload that is no visionmesh message), so that
+``visionmesh play`` and the replay source give back exactly what was published. Such a file is no
+ROS 2 bag any more (rosbag2 refuses a channel without a schema), so the recorder then writes it
+with no profile. ``json_channels=True`` (``visionmesh foxglove``) makes stats and events JSON with
+a JSON Schema instead, which Foxglove's Plot panel reads field by field.
 """
 
 from __future__ import annotations
 
 import json
+from collections import OrderedDict
+from collections.abc import Callable
 from typing import Literal
 
 import cv2
@@ -42,26 +48,33 @@ from rosbags.interfaces import (
 )
 from rosbags.rosbag2.metadata import dump_qos_v8
 
+from services.ros2.frames import box_frame, optical_frame_id, transform_to
 from shared import messages as m
 from shared import rosmsg
 from shared.frames import frame_image
+from shared.geometry import StaticTransform
 
-Images = Literal["raw", "jpeg", "none"]
+Images = Literal["auto", "raw", "jpeg", "none"]
+"""What a recording keeps of the frames. ``auto``: a lossless frame (one with an assignee) as it
+came, a live frame JPEG-encoded once; ``raw``: every frame as it came (its own pixels or JPEG);
+``jpeg``: every frame as JPEG (raw ones encoded once); ``none``: no frames and no depth."""
 EXACT_ENCODING = "msgpack"
 META_ENCODING = "visionmesh.encoding"
 """Channel metadata key: the Zenoh encoding the exact channel's payloads were published with."""
 META_SCHEMA = "visionmesh.schema"
+MAX_CAMERAS = 1024
+"""Cameras whose CameraInfo is kept (frame ids, 3D); the oldest is forgotten beyond (counted)."""
 _FOREVER = QosTime(2147483647, 4294967295)
 
 
-def _qos(reliable: bool, depth: int) -> str:
+def _qos(reliable: bool, depth: int, transient_local: bool = False) -> str:
     return dump_qos_v8(
         [
             Qos(
                 QosHistory.KEEP_LAST,
                 depth,
                 QosReliability.RELIABLE if reliable else QosReliability.BEST_EFFORT,
-                QosDurability.VOLATILE,
+                QosDurability.TRANSIENT_LOCAL if transient_local else QosDurability.VOLATILE,
                 _FOREVER,
                 _FOREVER,
                 QosLiveliness.AUTOMATIC,
@@ -74,12 +87,8 @@ def _qos(reliable: bool, depth: int) -> str:
 
 QOS_IMAGES = _qos(False, 5)
 QOS_RESULTS = _qos(True, 10)
-ROS_RESULTS = {
-    m.CameraInfo: ("camera_info", rosmsg.camera_info_msg),
-    m.Detections: ("detections", rosmsg.detections_msg),
-    m.Tracks: ("tracks", rosmsg.tracks_msg),
-}
-"""The reliable ROS 2 channels: the topic under ``/<cam>/`` and the conversion of each message."""
+QOS_TF_STATIC = _qos(True, 1, transient_local=True)
+"""tf2's static broadcaster: reliable, transient local, keep last 1."""
 
 
 def _event_schema() -> dict:
@@ -101,16 +110,26 @@ JSON_SCHEMAS = {
     },
     "events": _event_schema(),
 }
-"""What the JSON channels hold, for the WebSocket protocol (a file keeps them schemaless)."""
+"""What the JSON channels hold (live only: ``json_channels=True``)."""
 
 
-def file_metadata(prefix: str) -> dict[str, str]:
-    """The ``visionmesh`` metadata record of a recording: what the exact channels hold."""
-    return {
-        "prefix": prefix,
-        "exact_encoding": EXACT_ENCODING,
-        "json_schema": json.dumps(m.json_schema(), separators=(",", ":")),
-    }
+def file_metadata(prefix: str, exact: bool) -> dict[str, str]:
+    """The ``visionmesh`` metadata record of a recording: what the exact channels hold, if any."""
+    out = {"prefix": prefix, "exact": "yes" if exact else "no"}
+    if exact:
+        out.update(exact_encoding=EXACT_ENCODING, json_schema=json.dumps(m.json_schema(), separators=(",", ":")))
+    return out
+
+
+def event_json(event: m.TrackEvent) -> dict:
+    out = m.to_builtins(event)
+    out.pop("thumbnail_jpeg", None)
+    return out
+
+
+def keeps_raw(images: Images, frame: m.Frame) -> bool:
+    """Whether the recording keeps ``frame`` as it came (else it is stored JPEG-encoded)."""
+    return frame.encoding == "jpeg" or images == "raw" or (images == "auto" and bool(frame.assignee))
 
 
 class Mirror:
@@ -119,22 +138,37 @@ class Mirror:
     def __init__(
         self,
         context: foxglove.Context,
-        images: Images = "jpeg",
+        images: Images = "auto",
         jpeg_quality: int = 90,
         distro: str = "jazzy",
-        json_schemas: bool = False,
-        exact: bool = True,
+        json_channels: bool = False,
+        exact: bool = False,
     ):
         self.ctx = context
         self.exact = exact
-        """Keep the exact channels (a recording); Foxglove live cannot decode them."""
-        self.json_schemas = json_schemas
+        self.json_channels = json_channels
         self.images = images
         self.jpeg_quality = jpeg_quality
         self.distro = distro
         self.channels: dict[str, foxglove.Channel] = {}
+        self.infos: OrderedDict[str, m.CameraInfo] = OrderedDict()
+        """Each camera's latest CameraInfo: its 3D channels and their frames."""
+        self.transforms: dict[str, StaticTransform] = {}
+        """By child (optical) frame: what ``/tf_static`` holds."""
         self.logged = 0
         self.undecodable = 0
+        self.foreign = 0
+        """Messages that are no visionmesh message: kept only on exact channels."""
+        self.evicted = 0
+        self._handlers: dict[type, Callable] = {
+            m.Frame: self._on_frame,
+            m.DepthFrame: self._on_depth,
+            m.CameraInfo: self._on_camera_info,
+            m.Detections: self._on_results,
+            m.Tracks: self._on_results,
+            m.Status: self._on_status,
+            m.TrackEvent: self._on_event,
+        }
 
     # -- channels ----------------------------------------------------------------------------
     def _channel(self, topic: str, encoding: str, schema: foxglove.Schema | None, metadata: dict):
@@ -149,7 +183,8 @@ class Mirror:
             schema = foxglove.Schema(
                 name=typename, encoding="ros2msg", data=rosmsg.msgdef(typename, distro=self.distro).encode()
             )
-            self._channel(topic, "cdr", schema, {"offered_qos_profiles": qos})
+            metadata = {"offered_qos_profiles": qos, "topic_type_hash": rosmsg.type_hash(typename, distro=self.distro)}
+            self._channel(topic, "cdr", schema, metadata)
         return self.channels[topic]
 
     def _log(self, channel, data, log_ns: int) -> None:
@@ -166,7 +201,7 @@ class Mirror:
 
     def _log_json(self, topic: str, kind: str, obj: dict, log_ns: int) -> None:
         schema = None
-        if self.json_schemas and topic not in self.channels:
+        if topic not in self.channels:
             schema = foxglove.Schema(
                 name=JSON_SCHEMAS[kind].get("title", kind),
                 encoding="jsonschema",
@@ -174,11 +209,15 @@ class Mirror:
             )
         self._log(self._channel(topic, "json", schema, {}), json.dumps(obj).encode(), log_ns)
 
+    def frame_id(self, camera_id: str) -> str:
+        return optical_frame_id(camera_id)
+
     # -- messages ----------------------------------------------------------------------------
     def handle(self, key: str, encoding: str, payload: bytes, recv_ns: int) -> None:
-        """Log one received message on its exact channel and its ROS 2 / JSON channels."""
+        """Log one received message on its ROS 2 (or JSON) channels, and its exact channel."""
         msg_type = m.type_for_encoding(encoding)
-        if msg_type is None:  # not ours: kept as it came
+        if msg_type is None:  # not ours: only an exact recording keeps it, as it came
+            self.foreign += 1
             self._log_exact(key, encoding or "application/octet-stream", {META_ENCODING: encoding}, payload, recv_ns)
             return
         try:
@@ -194,35 +233,71 @@ class Mirror:
         self._log_exact(
             key, EXACT_ENCODING, {META_ENCODING: encoding, META_SCHEMA: msg_type.schema_name()}, payload, recv_ns
         )
-        if msg_type is m.Frame:
-            topic = f"/{msg.camera_id}/image_raw" + ("/compressed" if msg.encoding == "jpeg" else "")
-            self._log_ros(topic, rosmsg.image_msg(msg, msg.camera_id, distro=self.distro), QOS_IMAGES, recv_ns)
-        elif msg_type is m.DepthFrame:
-            self._log_ros(f"/{msg.camera_id}/depth/image_raw", self._depth_image(msg), QOS_IMAGES, recv_ns)
-        elif msg_type in ROS_RESULTS:
-            topic, to_ros = ROS_RESULTS[msg_type]
-            ros = to_ros(msg, msg.camera_id, distro=self.distro)
-            self._log_ros(f"/{msg.camera_id}/{topic}", ros, QOS_RESULTS, recv_ns)
-            if msg_type is m.Tracks:
-                annotations = rosmsg.annotations_msg(msg, distro=self.distro)
-                self._log_ros(f"/{msg.camera_id}/annotations", annotations, QOS_RESULTS, recv_ns)
-        elif msg_type is m.Status:
-            self._log_json(
-                f"/stats/{msg.service}/{msg.instance}",
-                "stats",
-                {"state": msg.state, "counters": msg.counters, "gauges": msg.gauges},
-                recv_ns,
+        handler = self._handlers.get(msg_type)
+        if handler is not None:
+            handler(msg, recv_ns)
+
+    def _on_frame(self, frame: m.Frame, recv_ns: int) -> None:
+        topic = f"/{frame.camera_id}/image_raw" + ("/compressed" if frame.encoding == "jpeg" else "")
+        msg = rosmsg.image_msg(frame, self.frame_id(frame.camera_id), distro=self.distro)
+        self._log_ros(topic, msg, QOS_IMAGES, recv_ns)
+
+    def _on_depth(self, depth: m.DepthFrame, recv_ns: int) -> None:
+        self._log_ros(f"/{depth.camera_id}/depth/image_raw", self._depth_image(depth), QOS_IMAGES, recv_ns)
+
+    def _on_camera_info(self, info: m.CameraInfo, recv_ns: int) -> None:
+        self.infos[info.camera_id] = info
+        self.infos.move_to_end(info.camera_id)
+        if len(self.infos) > MAX_CAMERAS:
+            self.infos.popitem(last=False)
+            self.evicted += 1
+        ros = rosmsg.camera_info_msg(info, self.frame_id(info.camera_id), distro=self.distro)
+        self._log_ros(f"/{info.camera_id}/camera_info", ros, QOS_RESULTS, recv_ns)
+        transform = transform_to(info, self.frame_id(info.camera_id))
+        if transform is not None and self.transforms.get(transform.child_frame) != transform:
+            self.transforms[transform.child_frame] = transform
+            if len(self.transforms) > MAX_CAMERAS:
+                self.transforms.pop(next(iter(self.transforms)))
+            tf = rosmsg.tf_message(list(self.transforms.values()), info.stamp_ns, distro=self.distro)
+            self._log_ros("/tf_static", tf, QOS_TF_STATIC, recv_ns)
+
+    def _on_results(self, result: m.Detections | m.Tracks, recv_ns: int) -> None:
+        cam = result.camera_id
+        tracks = isinstance(result, m.Tracks)
+        to_ros = rosmsg.tracks_msg if tracks else rosmsg.detections_msg
+        name = "tracks" if tracks else "detections"
+        self._log_ros(f"/{cam}/{name}", to_ros(result, self.frame_id(cam), distro=self.distro), QOS_RESULTS, recv_ns)
+        if tracks:
+            self._log_ros(
+                f"/{cam}/annotations", rosmsg.annotations_msg(result, distro=self.distro), QOS_RESULTS, recv_ns
             )
-        elif msg_type is m.TrackEvent:
-            event = m.to_builtins(msg)
-            event.pop("thumbnail_jpeg", None)
-            self._log_json(f"/{msg.camera_id}/events", "events", event, recv_ns)
+        info = self.infos.get(cam)
+        if info is not None:  # a camera with depth: its 3D channel, from its first CameraInfo on
+            frame, orientation = box_frame(result, info, self.frame_id(cam))
+            msg = rosmsg.detections3d_msg(result, frame, orientation, distro=self.distro)
+            self._log_ros(f"/{cam}/{name}_3d", msg, QOS_RESULTS, recv_ns)
+
+    def _on_status(self, status: m.Status, recv_ns: int) -> None:
+        topic = f"/stats/{status.service}/{status.instance}"
+        if self.json_channels:
+            stats = {"state": status.state, "counters": status.counters, "gauges": status.gauges}
+            self._log_json(topic, "stats", stats, recv_ns)
+        else:
+            self._log_ros(topic, rosmsg.diagnostics_msg(status, distro=self.distro), QOS_RESULTS, recv_ns)
+
+    def _on_event(self, event: m.TrackEvent, recv_ns: int) -> None:
+        topic = f"/{event.camera_id}/events"
+        if self.json_channels:
+            self._log_json(topic, "events", event_json(event), recv_ns)
+        else:
+            text = json.dumps(event_json(event), separators=(",", ":"))
+            self._log_ros(topic, rosmsg.string_msg(text, distro=self.distro), QOS_RESULTS, recv_ns)
 
     def _depth_image(self, depth: m.DepthFrame):
         """A DepthFrame as sensor_msgs/Image: its pixels as they are (little-endian, packed)."""
         bytes_per_pixel = 2 if depth.encoding == "16UC1" else 4
         return rosmsg.typestore(self.distro).types[rosmsg.IMAGE](
-            header=rosmsg.header(depth.stamp_ns, depth.camera_id, distro=self.distro),
+            header=rosmsg.header(depth.stamp_ns, self.frame_id(depth.camera_id), distro=self.distro),
             height=depth.height,
             width=depth.width,
             encoding=depth.encoding,
@@ -232,8 +307,8 @@ class Mirror:
         )
 
     def _image(self, frame: m.Frame, payload: bytes) -> tuple[m.Frame, bytes]:
-        """``--images jpeg``: a raw frame becomes a JPEG frame once, for both of its channels."""
-        if self.images != "jpeg" or frame.encoding == "jpeg":
+        """A frame the recording stores as JPEG (``Images``) is encoded once, for all its channels."""
+        if keeps_raw(self.images, frame):
             return frame, payload
         ok, buf = cv2.imencode(".jpg", frame_image(frame), [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
         if not ok:

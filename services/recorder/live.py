@@ -29,9 +29,10 @@ class FoxgloveSettings(CommonSettings, kw_only=True, forbid_unknown_fields=True)
     host: Annotated[str, Meta(description="address the WebSocket server binds to")] = "127.0.0.1"
     port: Annotated[int, Meta(description="WebSocket port (0: any free one, logged)", ge=0, le=65535)] = 8765
     keys: Annotated[list[str], Meta(description="key expressions to serve (default: <prefix>/**)")] = []  # noqa: RUF012
-    images: Annotated[Images, Meta(description="frames as served: raw, jpeg (smaller, for remote viewers) or none")] = (
-        "jpeg"
-    )
+    images: Annotated[
+        Images,
+        Meta(description="frames as served: raw, jpeg (smaller, for remote viewers), auto (lossless raw) or none"),
+    ] = "jpeg"
     jpeg_quality: Annotated[int, Meta(description="JPEG quality for --images jpeg", ge=1, le=100)] = 80
     queue: Annotated[
         int, Meta(description="messages waiting for conversion before new ones are dropped (counted)", ge=1)
@@ -75,7 +76,7 @@ class FoxgloveBridge:
         self.svc = Service(
             session, "tool", msgspec.structs.replace(s, instance=s.instance or f"foxglove-{os.getpid()}")
         )
-        self.mirror = LiveMirror(self.ctx, s.images, s.jpeg_quality, s.ros_distro, json_schemas=True, exact=False)
+        self.mirror = LiveMirror(self.ctx, s.images, s.jpeg_quality, s.ros_distro, json_channels=True)
         self.url = f"ws://{s.host}:{self.server.port}"
         self.svc.info.update(url=self.url)
         self.tap = Tap(self.svc, s.keys or [f"{s.prefix}/**"], self.mirror.handle, s.queue)

@@ -1,7 +1,7 @@
 """``visionmesh play FILE.mcap [KEY ...]``: republish a recording's visionmesh messages, like
 ``ros2 bag play``.
 
-Every exact channel (see ``convert``) goes back out on its recorded key with its recorded
+Every exact channel (``visionmesh record --exact``, see ``convert``) goes back out on its recorded key with its recorded
 encoding, paced by the recorded log times (``--rate``), once or ``--loop``. A Frame gets its
 ``FrameHeader`` attachment back, rebuilt from the frame itself, so the monitor and the tools
 read it as they read a camera's.
@@ -67,7 +67,9 @@ class Player:
         self.topics = exact_topics(self.rec, s.keys)
         if not self.topics:
             raise UsageError(
-                f"{s.recording} has no visionmesh messages" + (f" matching {', '.join(s.keys)}" if s.keys else "")
+                f"{s.recording} has no visionmesh messages"
+                + (f" matching {', '.join(s.keys)}" if s.keys else "")
+                + " (only a recording made with 'visionmesh record --exact' has them)"
             )
         self.svc = Service(session, "tool", msgspec.structs.replace(s, instance=s.instance or f"play-{os.getpid()}"))
         self.pubs = {

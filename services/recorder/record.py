@@ -1,13 +1,16 @@
 """``visionmesh record OUT.mcap [KEY ...]``: record a running pipeline to MCAP, like ``ros2 bag record``.
 
 Every message under the key filters (default: everything under the prefix) goes through
-``convert.Mirror`` (exact channels plus ROS 2 and JSON ones) into an MCAP file that foxglove-sdk
-writes chunk by chunk: Ctrl-C finishes a valid file, and a crash loses at most the chunk being
-written (the ``mcap`` reader and ``mcap recover`` read up to the last complete one).
+``convert.Mirror`` into an MCAP file that foxglove-sdk writes chunk by chunk: Ctrl-C finishes a
+valid file, and a crash loses at most the chunk being written (the ``mcap`` reader and ``mcap
+recover`` read up to the last complete one). By default the file is a ROS 2 bag (profile ``ros2``,
+every channel ``cdr`` with its ``ros2msg`` schema); ``--exact`` adds the messages exactly as
+received, for ``visionmesh play`` and exact replays, and the file then has no profile.
 
 ``--split-size``/``--split-duration`` start a new file like ``ros2 bag record -b/-d``:
 ``OUT.mcap`` becomes ``OUT_0.mcap``, ``OUT_1.mcap``...; an OUT without ``.mcap`` is a folder
-holding ``OUT_0.mcap``...
+holding ``OUT_0.mcap``... and, once finished, the ``metadata.yaml`` that makes it a ``ros2 bag``
+folder (``bag_metadata.py``; not with ``--exact``).
 
 The recorder's Status info has ``output`` (the current file, absolute) and ``output_start_ns``
 (the log time of its first message, else when it was opened): the monitor's events log points
@@ -27,6 +30,7 @@ import zenoh
 from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 from msgspec import Meta
 
+from services.recorder.bag_metadata import write_bag_metadata
 from services.recorder.convert import Images, Mirror, file_metadata
 from services.recorder.tap import Tap
 from shared.service import Service, serve
@@ -47,9 +51,21 @@ class RecordSettings(CommonSettings, kw_only=True, forbid_unknown_fields=True):
     images: Annotated[
         Images,
         Meta(
-            description="frames as recorded: raw (exact pixels), jpeg (raw frames JPEG-encoded once), none (no frames)"
+            description=(
+                "frames as recorded: auto (lossless frames as they came, live ones JPEG-encoded once), raw (every"
+                " frame as it came), jpeg (every frame JPEG), none (no frames, no depth)"
+            )
         ),
-    ] = "jpeg"
+    ] = "auto"
+    exact: Annotated[
+        bool,
+        Meta(
+            description=(
+                "also keep every message exactly as received (for 'visionmesh play' and exact replays);"
+                " the file is then no ROS 2 bag"
+            )
+        ),
+    ] = False
     jpeg_quality: Annotated[int, Meta(description="JPEG quality for --images jpeg", ge=1, le=100)] = 90
     compression: Annotated[Literal["zstd", "lz4", "none"], Meta(description="MCAP chunk compression")] = "zstd"
     chunk_kb: Annotated[int, Meta(description="MCAP chunk size: what a crash can lose at most", ge=16)] = 1024
@@ -81,7 +97,10 @@ class SplitWriter:
     def __init__(self, ctx: foxglove.Context, s: RecordSettings):
         self.ctx, self.s = ctx, s
         self.options = MCAPWriteOptions(
-            compression=COMPRESSION[s.compression], profile="ros2", chunk_size=s.chunk_kb * 1024, compression_threads=0
+            compression=COMPRESSION[s.compression],
+            profile="" if s.exact else "ros2",
+            chunk_size=s.chunk_kb * 1024,
+            compression_threads=0,
         )
         self.names = split_paths(s.output, bool(s.split_size or s.split_duration))
         self.paths: list[Path] = []
@@ -98,7 +117,7 @@ class SplitWriter:
             self.writer = foxglove.open_mcap(path, allow_overwrite=True, context=self.ctx, writer_options=self.options)
         except Exception as exc:  # noqa: BLE001  foxglove raises its own error types
             raise UsageError(f"cannot write {path}: {exc}") from None
-        self.writer.write_metadata("visionmesh", file_metadata(self.s.prefix))
+        self.writer.write_metadata("visionmesh", file_metadata(self.s.prefix, self.s.exact))
         self.paths.append(path)
         self.opened = time.monotonic()
         self.start_ns = time.time_ns()
@@ -125,10 +144,16 @@ class SplitWriter:
             self._open()
         return bool(due)
 
-    def close(self) -> None:
-        if self.writer is not None:
-            self.writer.close()
-            self.writer = None
+    def close(self) -> Path | None:
+        """Finish the current file; a folder of files gets its ``metadata.yaml`` (returned)."""
+        if self.writer is None:
+            return None
+        self.writer.close()
+        self.writer = None
+        folder = Path(self.s.output)
+        if folder.suffix == ".mcap" or self.s.exact:
+            return None
+        return write_bag_metadata(folder, self.paths, self.s.ros_distro)
 
 
 class Recorder:
@@ -137,7 +162,7 @@ class Recorder:
         self.ctx = foxglove.Context()
         self.files = SplitWriter(self.ctx, s)  # first: a bad OUT stops here, before any service
         self.svc = Service(session, "tool", msgspec.structs.replace(s, instance=s.instance or f"record-{os.getpid()}"))
-        self.mirror = Mirror(self.ctx, s.images, s.jpeg_quality, s.ros_distro)
+        self.mirror = Mirror(self.ctx, s.images, s.jpeg_quality, s.ros_distro, exact=s.exact)
         self._checked = time.monotonic()
         filters = s.keys or [f"{s.prefix}/**"]
         self.svc.info.update(keys=",".join(filters))

@@ -56,19 +56,21 @@ def lossless_up(
     camera_args: str = "",
     record_to: Path | None = None,
     record_args: tuple[str, ...] = (),
+    also_record: dict[Path, tuple[str, ...]] | None = None,
 ) -> Run:
+    """``also_record``: more recorders, {file: their flags}, started and stopped with the first."""
     tmp.mkdir(parents=True, exist_ok=True)
     door = f"tcp/127.0.0.1:{free_port()}"
     summary = tmp / "summary.json"
-    recorder = None
-    if record_to is not None:
-        recorder = Proc(
-            "record",
-            visionmesh(
-                "record", str(record_to), *record_args, "-e", door, "--no-multicast-scouting", "--log-level", "warning"
-            ),
+    wanted = ({record_to: record_args} if record_to is not None else {}) | (also_record or {})
+    recorders = [
+        Proc(
+            f"record-{i}",
+            visionmesh("record", str(out), *args, "-e", door, "--no-multicast-scouting", "--log-level", "warning"),
             tmp,
         )
+        for i, (out, args) in enumerate(wanted.items())
+    ]
     session = zenoh.open(client_config(door, "peer"))
     try:
         tracks = Inbox(session, "vm/*/tracks", m.Tracks)
@@ -101,9 +103,9 @@ def lossless_up(
         got_dets = detections.wait_for(frames, 10)
     finally:
         session.close()
-        if recorder is not None:
+        for recorder in recorders:
             assert recorder.stop(10) == 0, recorder.log()[-3000:]
-    logs = {"record": recorder.log()} if recorder is not None else {}
+    logs = {r.name: r.log() for r in recorders}
     return Run(cam, sorted(got_tracks, key=lambda t: t.seq), sorted(got_dets, key=lambda d: d.seq), logs)
 
 

@@ -20,6 +20,7 @@ from services.sources.recording import RecordingSource
 from services.sources.synthetic_rgbd import Scene
 from shared import messages as m
 from shared import rosmsg
+from shared.procs import wait_for
 from shared.settings import UsageError
 from tests import samples
 from tests.depth.scene import INTRINSICS, scene, write_scene_json
@@ -186,19 +187,24 @@ def test_a_bag_with_depth_gives_detections_in_3d(mesh, tmp_path, shared_data, yo
 
 
 def test_a_recorded_rgbd_run_has_ros_depth_and_camera_info_and_replays_with_depth(mesh, tmp_path, shared_data):
-    out = tmp_path / "rgbd.mcap"
+    out, exact = tmp_path / "rgbd.mcap", tmp_path / "rgbd_exact.mcap"  # a ROS 2 bag, and --exact
     world = write_scene_json(tmp_path / "scene.json", shared_data / "images", "camA", people=PEOPLE)
-    rec = mesh.start("record", "record", str(out), "--images", "raw")
-    mesh.wait_ready("tool", "*", proc=rec)
+    recs = {
+        name: mesh.start(name, "record", str(path), "--images", "raw", "--instance", name, *flags)
+        for name, path, flags in (("rec", out, ()), ("rec-exact", exact, ("--exact",)))
+    }
+    for name, rec in recs.items():
+        mesh.wait_ready("tool", name, proc=rec)
     cam = mesh.start(
         "camera", "camera", "--source", f"synthetic-rgbd:{world}", "--fps", "5", "--max-frames", "6", "--no-loop"
     )
     assert cam.wait(30) == 0, cam.log()[-3000:]
-    deadline = time.monotonic() + 10
-    while time.monotonic() < deadline and mesh.stats("tool", "*").counters.get("written", 0) < 14:
-        time.sleep(0.1)
-    rec.popen.send_signal(signal.SIGINT)
-    assert rec.wait(15) == 0, rec.log()[-3000:]
+    for name in recs:
+        wait_for(lambda name=name: mesh.stats("tool", name).counters.get("written", 0) >= 14, 10)
+    for rec in recs.values():
+        rec.popen.send_signal(signal.SIGINT)
+    for rec in recs.values():
+        assert rec.wait(15) == 0, rec.log()[-3000:]
 
     exact_depth, ros_depth, infos = {}, {}, []
     with open(out, "rb") as f:
@@ -217,7 +223,7 @@ def test_a_recorded_rgbd_run_has_ros_depth_and_camera_info_and_replays_with_dept
                 assert ros.encoding == "16UC1" and ros.step == ros.width * 2
                 stamp = ros.header.stamp.sec * 1_000_000_000 + ros.header.stamp.nanosec
                 ros_depth[stamp] = np.frombuffer(bytes(ros.data), "<u2").reshape(ros.height, ros.width)
-        f.seek(0)
+    with open(exact, "rb") as f:
         for _, _, message in make_reader(f).iter_messages(topics=["vm/cam0/depth"]):
             depth = m.decode(message.data, m.DepthFrame)
             exact_depth[depth.stamp_ns] = np.frombuffer(depth.data, np.uint16).reshape(depth.height, depth.width)
@@ -225,7 +231,7 @@ def test_a_recorded_rgbd_run_has_ros_depth_and_camera_info_and_replays_with_dept
     assert all(np.array_equal(exact_depth[s], ros_depth[s]) for s in exact_depth)
     assert infos and list(infos[0].k) == [525.0, 0, 319.5, 0, 525.0, 239.5, 0, 0, 1]
     assert list(infos[0].d) == pytest.approx(list(INTRINSICS.d))
-    assert infos[0].distortion_model == "plumb_bob" and infos[0].header.frame_id == "cam0"
+    assert infos[0].distortion_model == "plumb_bob" and infos[0].header.frame_id == "cam0_optical_frame"
 
     from rosbags.highlevel import AnyReader
 
@@ -235,17 +241,22 @@ def test_a_recorded_rgbd_run_has_ros_depth_and_camera_info_and_replays_with_dept
     assert sum(getattr(d, "encoding", "") == "16UC1" for d in decoded) == 6
     assert any(list(getattr(d, "k", [])) == list(infos[0].k) for d in decoded)
 
-    source = RecordingSource(str(out))  # the recording replays as an RGB-D source
-    assert (source.topic, source.depth_topic, source.info_topic) == (
-        "vm/cam0/frame",
-        "vm/cam0/depth",
-        "vm/cam0/camera_info",
-    )
-    source.realtime = False
-    for _ in range(6):
-        source.read()
-        assert np.array_equal(source.depth, exact_depth[source.stamp_ns])
-        assert source.camera_info == INTRINSICS and source.transform.parent_frame == "base_link"
+    topics = {
+        exact: ("vm/cam0/frame", "vm/cam0/depth", "vm/cam0/camera_info"),
+        out: ("/cam0/image_raw", "/cam0/depth/image_raw", "/cam0/camera_info"),
+    }
+    for path, want in topics.items():  # either recording replays as an RGB-D source
+        source = RecordingSource(str(path))
+        assert (source.topic, source.depth_topic, source.info_topic) == want
+        source.realtime = False
+        for _ in range(6):
+            source.read()
+            assert np.array_equal(source.depth, exact_depth[source.stamp_ns])
+            assert source.camera_info == INTRINSICS
+            # the exact CameraInfo carries the extrinsics; the ROS bag has them on /tf_static instead
+            assert (source.transform.parent_frame if path == exact else source.transform) == (
+                "base_link" if path == exact else None
+            )
 
 
 def test_a_lossless_recording_pairs_each_consumers_frames_with_the_cameras_depth(tmp_path):
@@ -257,7 +268,7 @@ def test_a_lossless_recording_pairs_each_consumers_frames_with_the_cameras_depth
 
     ctx = foxglove.Context()
     writer = foxglove.open_mcap(tmp_path / "lossless.mcap", context=ctx)
-    mirror = Mirror(ctx, images="raw")
+    mirror = Mirror(ctx, images="raw", exact=True)
     rng = np.random.default_rng(1)
     depths = {}
     for seq in range(4):

@@ -34,7 +34,7 @@ def publish_noise(session: zenoh.Session, stop: threading.Event, period_s: float
 
 
 def start_recording(mesh, out, *args):
-    rec = mesh.start("record", "record", str(out), KEY, "--images", "raw", *args)
+    rec = mesh.start("record", "record", str(out), KEY, "--images", "raw", "--exact", *args)
     mesh.wait_ready("tool", "*", proc=rec)
     stop = threading.Event()
     thread = threading.Thread(target=publish_noise, args=(mesh.session, stop), daemon=True)
@@ -118,7 +118,7 @@ def test_an_existing_output_is_a_usage_error(tmp_path):
 
 def test_jpeg_images_are_encoded_once_for_both_channels(mesh, tmp_path):
     out = tmp_path / "jpeg.mcap"
-    rec = mesh.start("record", "record", str(out), KEY, "--images", "jpeg", "--compression", "none")
+    rec = mesh.start("record", "record", str(out), KEY, "--images", "jpeg", "--exact", "--compression", "none")
     mesh.wait_ready("tool", "*", proc=rec)
     stop = threading.Event()
     thread = threading.Thread(target=publish_noise, args=(mesh.session, stop, 0.05), daemon=True)

@@ -1,5 +1,7 @@
 """Record a lossless demo run, read it back with independent readers (mcap + mcap-ros2-support,
-rosbags), and replay it lossless: the same tracks come out."""
+rosbags), and replay it lossless: the same tracks come out. The default recording (a ROS 2 bag,
+``--images auto``: lossless frames as they came) replays from its ROS images; the ``--exact`` one
+is what ``visionmesh play`` republishes."""
 
 from __future__ import annotations
 
@@ -25,15 +27,24 @@ ROS_TOPICS = {
 
 @pytest.fixture(scope="module")
 def original(tmp_path_factory, shared_data):
-    """The recorded run: its recording (raw images: exact pixels), tracks and detections."""
+    """The recorded run: its default recording (lossless: exact pixels), tracks and detections."""
     tmp = tmp_path_factory.mktemp("original")
     out = tmp / "run.mcap"
     run = lossless_up(
-        tmp, shared_data, str(shared_data / VIDEO), CAMERA_ARGS, record_to=out, record_args=("--images", "raw")
+        tmp,
+        shared_data,
+        str(shared_data / VIDEO),
+        CAMERA_ARGS,
+        record_to=out,
+        also_record={exact_file(out): ("--exact",)},
     )
     assert run.summary["frames_in"] == 60 and len(run.tracks) == 60, run.summary
     assert any(t.tracks for t in run.tracks), "the stretch has a person in it"
     return out, run
+
+
+def exact_file(path: Path) -> Path:
+    return path.with_name("exact.mcap")
 
 
 def stamp(header) -> int:
@@ -119,7 +130,7 @@ def test_lossless_replay_gives_the_same_tracks(original, tmp_path, shared_data):
 def test_play_republishes_the_recorded_messages_as_they_were(original, mesh):
     path, run = original
     tracks = Inbox(mesh.session, "vm/cam0/tracks", m.Tracks)
-    play = mesh.start("play", "play", str(path), "vm/cam0/tracks", "--rate", "4")
+    play = mesh.start("play", "play", str(exact_file(path)), "vm/cam0/tracks", "--rate", "4")
     assert play.wait(60) == 0, play.log()
     got = tracks.wait_for(len(run.tracks), 5)
     assert [m.encode(t) for t in got] == [m.encode(t) for t in run.tracks]
