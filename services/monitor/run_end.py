@@ -19,9 +19,9 @@ import threading
 import time
 from collections.abc import Callable
 
-from services.monitor.run_summary import build_summary, object_events, summary_lines
+from services.monitor.run_summary import StateProblems, build_summary, object_events, summary_lines
 from services.monitor.settings import MonitorSettings
-from services.monitor.stats import CameraStats
+from services.monitor.stats import CameraStats, Services
 from shared.service import Service
 
 
@@ -36,8 +36,10 @@ class RunEnd:
     tracker_counts: dict[str, dict]
     end_seen_ns: dict[str, int]
     summary_written: bool
+    services: Services
     start: Callable[[], None]
     snapshot: Callable[[], dict]
+    state_problems: StateProblems | None = None  # made on first use: Monitor's __init__ is not ours
 
     def run(self) -> int:
         """Serve until stopped, or, with ``--exit-at-end``, until every finite run is summarised."""
@@ -49,6 +51,7 @@ class RunEnd:
             if period and time.monotonic() - last_print >= period:
                 last_print = time.monotonic()
                 self._print(dashboard)
+            self._note_state_problems()
             if self._finite_runs_done():
                 self.write_summary()
                 if self.s.exit_at_end:
@@ -70,6 +73,14 @@ class RunEnd:
             ended = object_events(self.cameras.values())
             return ended["without_end"] <= 0 and all(self._tracked(c) or t for c, t in zip(finite, timed_out))
 
+    def _note_state_problems(self) -> list[str]:
+        """What the services' Statuses said went wrong with their state, so far in this run."""
+        if self.state_problems is None:
+            self.state_problems = StateProblems()
+        with self.lock:
+            statuses = [st.last_status for st in self.services.by_key.values() if st.last_status is not None]
+        return self.state_problems.note(statuses)
+
     def _tracked(self, cam: CameraStats) -> bool:
         """The last frame is tracked: we saw its tracks, or the tracker says so (a monitor that
         restarted late)."""
@@ -80,9 +91,10 @@ class RunEnd:
         """Print each camera's end-of-run summary, write it to ``--summary-json`` if set, return it."""
         self.summary_written = True
         snap = self.snapshot()
+        problems = self._note_state_problems()
         with self.lock:
             objects = object_events(self.cameras.values())
-        summary = build_summary(snap, objects, [])
+        summary = build_summary(snap, objects, problems)
         for line in summary_lines(summary):
             print(line, flush=True)
         if self.s.summary_json:

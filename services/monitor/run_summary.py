@@ -9,11 +9,21 @@ more (a restarted monitor missed some). ``lost`` is what none of them explains.
 
 Objects are counted per fused object: one object seen by several cameras has one ``new`` and one
 ``end`` in all, possibly on two cameras (a handover), so they are summed over every camera.
+
+A service whose state was lost or cannot be written says so in its Status (the team's names:
+the tracker's ``info["checkpoint"]``, any service's ``info["error"]``); the summary's
+``problems`` names it, and ``up``'s lossless verdict fails on it however well the run counted
+afterwards (#26): never a pass after a silent fresh start.
 """
 
 from __future__ import annotations
 
 from services.monitor.detector_counts import ALL_CAMERAS, detector_counts
+
+CHECKPOINT_LOST = ("corrupt", "unknown version")
+"""How a tracker's ``info["checkpoint"]`` starts when it set its checkpoint aside and started afresh."""
+STATE_UNWRITABLE = ("state folder full", "state folder unwritable")
+"""How a service's ``info["error"]`` starts when it cannot write its state."""
 
 CAMERA_KEYS = (
     "frames_in",
@@ -86,6 +96,51 @@ def frame_counts(camera_id: str, cam: dict, detectors: dict[str, dict[str, int]]
             "tracks": max(0, detected + gate_skipped - tracked),
         },
     }
+
+
+def checkpoint_problem(note: str) -> str | None:
+    """The tracker's ``info["checkpoint"]`` (``"corrupt: <reason>; counts restarted at frame N"``,
+    ``"unknown version 7 (...); counts restarted at frame N"``) in the summary's words
+    (``"checkpoint was corrupt: counts restarted at frame N; <reason>"``); None for a note that
+    lost nothing (``"migrated from version 1"``)."""
+    if not note.startswith(CHECKPOINT_LOST):
+        return None
+    head, sep, tail = note.rpartition("; counts restarted")
+    restarted = f"counts restarted{tail}" if sep else "counts restarted"
+    head = head if sep else note
+    if head.startswith("corrupt"):
+        what, reason = "corrupt", head.partition(":")[2].strip()
+    else:
+        words = head.split()
+        what, reason = "of " + " ".join(words[:3]), " ".join(words[3:])
+    return f"checkpoint was {what}: {restarted}" + (f"; {reason}" if reason else "")
+
+
+def state_problems(service: str, instance: str, info) -> list[str]:
+    """What one service's Status ``info`` says went wrong with its state; [] when nothing did."""
+    out = []
+    lost = checkpoint_problem(str(info.get("checkpoint", "")))
+    if lost is not None:
+        out.append(f"{service} {instance}: {lost}" if service != "tracker" else lost)
+    error = str(info.get("error", ""))
+    if error.startswith(STATE_UNWRITABLE):
+        out.append(f"{error} ({service} {instance})")
+    return out
+
+
+class StateProblems:
+    """Every state problem any service has reported during the run, in the order first seen:
+    kept, since a restarted service's later Status may no longer say it."""
+
+    def __init__(self) -> None:
+        self.found: dict[str, None] = {}
+
+    def note(self, statuses) -> list[str]:
+        """Add what ``statuses`` (Status messages) say; returns all found so far."""
+        for status in statuses:
+            for problem in state_problems(status.service, status.instance, status.info):
+                self.found.setdefault(problem, None)
+        return list(self.found)
 
 
 def build_summary(snapshot: dict, objects: dict[str, int], problems: list[str]) -> dict:

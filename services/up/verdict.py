@@ -1,8 +1,10 @@
 """What ``visionmesh up`` tells its user after a lossless run: the verdict over every camera.
 
 Objects are counted per fused object, not per camera: a person handed over from camA to camB
-has its ``new`` on camA and its ``end`` on camB, and is complete. Whatever else the monitor
-found wrong (the summary's ``problems``) makes the run incomplete too.
+has its ``new`` on camA and its ``end`` on camB, and is complete. What the monitor found wrong
+with a service's state (the summary's ``problems``: a tracker checkpoint that was corrupt or of
+an unknown version, a state folder that is full) makes the run incomplete too, however well it
+counted afterwards: a lossless run never passes after a silent fresh start (#26).
 """
 
 from __future__ import annotations
