@@ -55,7 +55,8 @@ def problems(
     ``states`` are the monitor's ServiceState records (service, instance, up, changed_ns,
     last_status). A stage is down when every instance of it that was seen has gone without
     saying it finished; an instance is stalled when it holds its token but its heartbeat is
-    older than ``stalled_after_s``, or it says it is in error. An instance still starting
+    older than ``stalled_after_s``; one in ``state: error`` says why (``info["error"]``), live or
+    gone. An instance still starting
     (``state == "starting"``, with ``info["starting"]``) is not healthy yet, never down. With ``waiting``: frames that
     keep coming for ``NO_DETECTOR_AFTER_S`` while no detector was ever seen."""
     by_service: dict[str, list] = {}
@@ -74,45 +75,58 @@ def problems(
 
 
 def _stage_problems(service: str, instances: list, now_ns: int, stalled_after_s: float) -> list[str]:
-    starting = [st for st in instances if _starting(st, now_ns, stalled_after_s)]
-    live = [st for st in instances if st.up and not any(st is s for s in starting)]
-    gone = [st for st in instances if not st.up and not any(st is s for s in starting) and not _finished(st)]
-    reasons = [f"{service} {st.instance} is starting" + _said(st.last_status.info.get("starting")) for st in starting]
-    if not live and not starting and gone:
+    conditions = [(st, _condition(st, now_ns, stalled_after_s)) for st in instances]
+    reasons = [
+        f"{service} {st.instance} is starting" + _said(st.last_status.info.get("starting"))
+        for st, c in conditions
+        if c == "starting"
+    ]
+    gone = [st for st, c in conditions if c == "gone"]
+    if gone and all(c in ("gone", "finished") for _, c in conditions):
         last = max(gone, key=_left_ns)
         ago = max(0.0, (now_ns - _left_ns(last)) / 1e9)
         reasons.append(f"{service} is down ({last.instance} left {ago:.0f} s ago)")
-    for st in live:
+    for st, c in conditions:
         status = st.last_status
-        if status is None:
+        if status is None or c == "starting":
             continue
         age = (now_ns - status.stamp_ns) / 1e9
-        if age > stalled_after_s:
+        if status.state == "error":  # live, or gone after saying why (a full state folder: exit 70)
+            reasons.append(f"{service} {st.instance} is in error" + _said(error_of(status)))
+        elif c == "live" and age > stalled_after_s:
             reasons.append(f"{service} {st.instance} is stalled (no heartbeat for {age:.0f} s)")
-        elif status.state == "error":
-            error = status.info.get("last_error", "")
-            reasons.append(f"{service} {st.instance} is in error" + (f": {error}" if error else ""))
     return reasons
+
+
+def _condition(st, now_ns: int, stalled_after_s: float) -> str:
+    """``starting`` (its recent heartbeat says so: model loading, tracker warming; token or not),
+    ``live`` (it holds its token, or never had one but heartbeats: one that failed before it was
+    ready), ``finished`` (gone after its end of stream) or ``gone``. A starting one whose
+    heartbeat stopped never came up: gone."""
+    status = st.last_status
+    fresh = status is not None and (now_ns - status.stamp_ns) / 1e9 <= stalled_after_s
+    if fresh and status.state == "starting":
+        return "starting"
+    if st.up or (fresh and st.appearances == 0 and status.state == "error"):
+        return "live"
+    if status is not None and status.state in FINISHED:
+        return "finished"
+    return "gone"
+
+
+def error_of(status) -> str:
+    """What a Status in ``state: error`` says is wrong: ``info["error"]`` (``"state folder full:
+    <path>: <strerror>"``...), else the last error a guard caught."""
+    return status.info.get("error") or status.info.get("last_error", "")
 
 
 def _said(phrase: str | None) -> str:
     return f": {phrase}" if phrase else ""
 
 
-def _starting(st, now_ns: int, stalled_after_s: float) -> bool:
-    """Still starting (model loading, tracker warming): its heartbeat says so and is recent; a
-    starting one whose heartbeat stopped never came up, and counts as gone."""
-    status = st.last_status
-    return status is not None and status.state == "starting" and (now_ns - status.stamp_ns) / 1e9 <= stalled_after_s
-
-
 def _left_ns(st) -> int:
     """When it went: its token's withdrawal, or (one that never had a token) its last heartbeat."""
     return st.changed_ns or (st.last_status.stamp_ns if st.last_status is not None else 0)
-
-
-def _finished(st) -> bool:
-    return st.last_status is not None and st.last_status.state in FINISHED
 
 
 class HealthCheck:

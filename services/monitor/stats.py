@@ -291,6 +291,8 @@ class ServiceState:
         }
         if st is not None and st.state == "starting":
             out["starting"] = st.info.get("starting", "")
+        if st is not None and st.state == "error":
+            out["error"] = st.info.get("error") or st.info.get("last_error", "")
         return out
 
 

@@ -9,9 +9,11 @@ def _f(v, digits=1) -> str:
 
 def service_state(s: dict) -> str:
     """A service's state as shown: ``starting: loading the model`` while it starts (it is not down
-    then, token or not), its state while it is up, ``DOWN`` otherwise."""
+    then, token or not), ``ERROR: <why>`` in error, its state while it is up, ``DOWN`` otherwise."""
     if s.get("state") == "starting":
         return "starting" + (f": {s['starting']}" if s.get("starting") else "")
+    if s.get("state") == "error":
+        return "ERROR" + (f": {s['error']}" if s.get("error") else "")
     return s.get("state", "") if s.get("up") else "DOWN"
 
 
