@@ -11,6 +11,8 @@ from __future__ import annotations
 import numpy as np
 
 from services.recorder.convert import EXACT_ENCODING, META_SCHEMA
+from services.sources import ros2_cdr
+from services.sources.rejects import Rejected
 from shared import messages as m
 from shared.geometry import Intrinsics, StaticTransform
 from shared.settings import UsageError
@@ -104,25 +106,32 @@ def choose(topics: dict, colour: str, exact: bool, depth: str, camera_info: str,
     return depth, camera_info
 
 
-def depth_stamp(entry) -> int:
-    """The stamp of a depth message without decoding its pixels."""
-    if entry.encoding == EXACT_ENCODING:
-        return m.decode(entry.data, m.DepthFrame).stamp_ns
-    from shared import rosmsg
+EDGE = "mcap"
+_BAD = (m.DecodeError, ValueError, KeyError, IndexError, TypeError)
+"""What decoding one of our exact records can raise (DecodeError is a ValueError)."""
 
-    return rosmsg.cdr_stamp_ns(entry.data)
+
+def depth_stamp(entry) -> int:
+    """The stamp of a depth message without decoding its pixels; Rejected when it has none."""
+    if entry.encoding != EXACT_ENCODING:
+        return ros2_cdr.stamp_of(entry.data, EDGE)
+    try:
+        return m.decode(entry.data, m.DepthFrame).stamp_ns
+    except _BAD as exc:
+        raise Rejected(EDGE, "undecodable", f"{entry.topic}: {exc}") from None
 
 
 def depth_image(entry) -> np.ndarray:
-    """The (H, W) depth of a message: uint16 millimetres or float32 metres."""
-    if entry.encoding == EXACT_ENCODING:
+    """The (H, W) depth of a message: uint16 millimetres or float32 metres; else Rejected."""
+    if entry.encoding != EXACT_ENCODING:
+        return ros2_cdr.depth_image(entry.data, edge=EDGE)[0]
+    try:
         frame = m.decode(entry.data, m.DepthFrame)
         wire = np.dtype("<u2" if frame.encoding == "16UC1" else "<f4")
         pixels = np.frombuffer(frame.data, wire).reshape(frame.height, frame.width)
-        return pixels.astype(wire.newbyteorder("="))  # a copy: the message may go
-    from shared import rosmsg
-
-    return rosmsg.depth_from_image(rosmsg.deserialize(entry.data, entry.schema))
+    except _BAD as exc:
+        raise Rejected(EDGE, "undecodable", f"{entry.topic}: {exc}") from None
+    return pixels.astype(wire.newbyteorder("="))  # a copy: the message may go
 
 
 def has_reading(depth: np.ndarray) -> bool:
@@ -131,16 +140,19 @@ def has_reading(depth: np.ndarray) -> bool:
 
 
 def camera_info(entry) -> tuple[Intrinsics, StaticTransform | None]:
-    """The intrinsics of a camera_info message and, for our own CameraInfo, its extrinsics."""
-    if entry.encoding == EXACT_ENCODING:
+    """The intrinsics of a camera_info message and, for our own CameraInfo, its extrinsics;
+    Rejected (camera_info) when they are not finite and physically possible."""
+    if entry.encoding != EXACT_ENCODING:
+        return ros2_cdr.camera_info(entry.data, edge=EDGE), None
+    try:
         info = m.decode(entry.data, m.CameraInfo)
+        intr = Intrinsics.of(info)
         transform = None
         if info.base_frame_id and len(info.base_from_optical) == 7:
             values = info.base_from_optical
             transform = StaticTransform(
                 tuple(values[:3]), tuple(values[3:]), info.base_frame_id, info.frame_id or "camera_optical_frame"
             )
-        return Intrinsics.of(info), transform
-    from shared import rosmsg
-
-    return rosmsg.intrinsics_of(rosmsg.deserialize(entry.data, entry.schema)), None
+    except _BAD as exc:
+        raise Rejected(EDGE, "camera_info", f"{entry.topic}: {exc}") from None
+    return ros2_cdr.checked_intrinsics(intr, EDGE), transform

@@ -3,22 +3,38 @@ folder (``metadata.yaml``; MCAP or sqlite3, through rosbags' AnyReader).
 
 A file that a crash cut short has no summary: it is read linearly up to its last complete
 chunk, and ``Recording.truncated`` says so.
+
+Bad bytes never end a reading with an exception: a chunk that does not read (bad CRC, bad
+compression, an offset past the end, over ``MAX_CHUNK_BYTES``) is skipped and the next one read;
+a message on a channel never declared is skipped; a record stream or bag that breaks off ends
+there. Each is counted in ``rejects`` as ``rejected.mcap.<reason>`` (``bad_chunk``,
+``too_large``, ``unknown_channel``, ``truncated``, ``bad_record``).
 """
 
 from __future__ import annotations
 
+import heapq
 import io
+import logging
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple
 
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
-from mcap.records import Channel, Message, Schema
-from mcap.stream_reader import StreamReader
+from mcap.records import Channel, Chunk, ChunkIndex, Message, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.summary import Summary
 
+from services.sources.rejects import RejectCounter, Rejected
 from shared.settings import UsageError
+
+EDGE = "mcap"
+MAX_CHUNK_BYTES = 1 << 30
+"""A chunk declaring more (decompressed) is not read: a compression bomb, or bad bytes."""
+log = logging.getLogger("visionmesh.recording")
 
 
 class Entry(NamedTuple):
@@ -70,6 +86,7 @@ class Recording:
         self.truncated = False
         self.span_ns = 0
         """From the first message to the last (all topics)."""
+        self.rejects = RejectCounter(log)
         self.bag = self.path.is_dir() and (self.path / "metadata.yaml").is_file()
         if self.bag:
             self.files: list[Path] = []
@@ -115,7 +132,7 @@ class Recording:
                         last = max(last or 0, stats.message_end_time)
                     continue
                 self.truncated |= summary is None
-                for entry in self._stream(f):  # no summary (or no statistics): count what is readable
+                for entry in self._stream(f, count=False):  # no summary (or no statistics): count what is readable
                     info = topics.setdefault(entry.topic, TopicInfo(entry.schema, entry.encoding, entry.metadata))
                     info.count += 1
                     first = min(first or entry.log_time, entry.log_time)
@@ -131,6 +148,9 @@ class Recording:
             return None
 
     # -- messages ----------------------------------------------------------------------------
+    def _reject(self, reason: str, detail: str) -> None:
+        self.rejects.add(Rejected(EDGE, reason, f"{self.path}: {detail}"))
+
     def messages(self, topics: Iterable[str] | None = None) -> Iterator[Entry]:
         """The messages of ``topics`` (default: all), in log-time order within each file."""
         wanted = None if topics is None else set(topics)
@@ -139,23 +159,66 @@ class Recording:
             return
         for path in self.files:
             with open(path, "rb") as f:
-                if self._summary(f) is None:
+                summary = self._summary(f)
+                if summary is None or not summary.chunk_indexes:
                     yield from self._stream(f, wanted)
-                    continue
-                f.seek(0)
-                for schema, ch, msg in make_reader(f).iter_messages(topics=None if wanted is None else list(wanted)):
-                    yield Entry.of(ch, schema, msg)
+                else:
+                    yield from self._chunked(f, summary, wanted)
+
+    def _chunked(self, f, summary: Summary, wanted) -> Iterator[Entry]:
+        """In log-time order, as mcap's reader does it (chunks by their first time, then their
+        messages, through one heap), but a chunk that does not read is counted and skipped."""
+        heap: list[tuple[int, int, int, ChunkIndex | Message]] = []
+        order = 0
+        for index in summary.chunk_indexes:
+            heap.append((index.message_start_time, 0, order, index))
+            order += 1
+        heapq.heapify(heap)
+        while heap:
+            _, _, _, item = heapq.heappop(heap)
+            if isinstance(item, Message):
+                channel = summary.channels[item.channel_id]
+                yield Entry.of(channel, summary.schemas.get(channel.schema_id), item)
+                continue
+            for msg in self._chunk_messages(f, item, summary, wanted):
+                heapq.heappush(heap, (msg.log_time, 1, order, msg))
+                order += 1
+
+    def _chunk_messages(self, f, index: ChunkIndex, summary: Summary, wanted) -> list[Message]:
+        if index.uncompressed_size > MAX_CHUNK_BYTES:
+            self._reject("too_large", f"chunk at {index.chunk_start_offset}: {index.uncompressed_size} bytes")
+            return []
+        try:
+            f.seek(index.chunk_start_offset + 1 + 8)  # past the record's opcode and length
+            records = breakup_chunk(Chunk.read(ReadDataStream(f)), validate_crc=True)
+        except Exception as exc:  # noqa: BLE001  mcap, lz4 and zstd raise many types on bad bytes
+            self._reject("bad_chunk", f"chunk at {index.chunk_start_offset}: {exc!r}"[:300])
+            return []
+        out = []
+        for record in records:
+            if not isinstance(record, Message):
+                continue
+            channel = summary.channels.get(record.channel_id)
+            if channel is None:
+                self._reject("unknown_channel", f"message on channel {record.channel_id}, never declared")
+            elif wanted is None or channel.topic in wanted:
+                out.append(record)
+        return out
 
     def _bag_messages(self, wanted) -> Iterator[Entry]:
         from rosbags.highlevel import AnyReader
 
-        with AnyReader([self.path]) as reader:
-            conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
-            for conn, stamp, raw in reader.messages(connections=conns):
-                yield Entry(conn.topic, conn.msgtype, conn.ext.serialization_format, {}, stamp, bytes(raw))
+        try:
+            with AnyReader([self.path]) as reader:
+                conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
+                for conn, stamp, raw in reader.messages(connections=conns):
+                    yield Entry(conn.topic, conn.msgtype, conn.ext.serialization_format, {}, stamp, bytes(raw))
+        except Exception as exc:  # noqa: BLE001  rosbags and its storage plugins raise many types
+            self._reject("bad_record", f"the bag breaks off: {exc!r}"[:300])
 
-    def _stream(self, f, wanted=None) -> Iterator[Entry]:
-        """Records in file order up to the first incomplete one (a crash's last chunk)."""
+    def _stream(self, f, wanted=None, count: bool = True) -> Iterator[Entry]:
+        """Records in file order up to the first incomplete one (a crash's last chunk);
+        ``count``: what is skipped is counted (not while only the topics are listed)."""
         f.seek(0)
         schemas: dict[int, Schema] = {}
         channels: dict[int, Channel] = {}
@@ -167,8 +230,12 @@ class Recording:
                     channels[record.id] = record
                 elif isinstance(record, Message):
                     ch = channels.get(record.channel_id)
-                    if ch is None or (wanted is not None and ch.topic not in wanted):
-                        continue
-                    yield Entry.of(ch, schemas.get(ch.schema_id), record)
-        except Exception:  # noqa: BLE001  (a cut-off record: EOF, a bogus length, a bad chunk)
+                    if ch is None:
+                        if count:
+                            self._reject("unknown_channel", f"message on channel {record.channel_id}, never declared")
+                    elif wanted is None or ch.topic in wanted:
+                        yield Entry.of(ch, schemas.get(ch.schema_id), record)
+        except Exception as exc:  # noqa: BLE001  (a cut-off record: EOF, a bogus length, a bad chunk)
             self.truncated = True
+            if count:
+                self._reject("truncated", f"records end at a bad or cut-off one: {exc!r}"[:300])

@@ -20,6 +20,11 @@ Frames are our exact Frame channel (``vm/<cam>/frame``) or ROS Image/CompressedI
 ``realtime`` on (live flow) ``read()`` waits so that frames come out as far apart as they were
 recorded (divided by the rate); the camera turns it off in lossless flow, where frames go as
 fast as the consumers take them.
+
+Bad records never end a replay: a frame that does not decode, is too large, repeats the last
+one's stamp (``duplicate``) or is older than it (``out_of_order``) raises ``Rejected`` from
+``read()`` (the camera counts ``rejected.mcap.<reason>`` and reads on); refused depth and
+camera_info records, and chunks that do not read, are counted in ``rejects``.
 """
 
 from __future__ import annotations
@@ -31,7 +36,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from services.sources.source import EndOfStream, Source, SourceError, SourceInfo
+from services.sources.rejects import Rejected
+from services.sources.source import EndOfStream, Source, SourceInfo
 from shared.depth_pairing import DepthPairer
 from shared.settings import UsageError
 
@@ -117,6 +123,9 @@ class RecordingSource(Source):
         if not path.exists():
             raise UsageError(f"source not found: {path}")
         self.recording = Recording(path)
+        self.rejects = self.recording.rejects
+        """What the recording's boundary refused on the side (chunks, depth, camera_info); a
+        refused colour frame is raised from ``read()`` as Rejected."""
         candidates = frame_topics(self.recording.topics)
         if topic and topic not in candidates:
             raise UsageError(f"{path} has no image topic {topic!r} (image topics: {', '.join(candidates) or 'none'})")
@@ -153,6 +162,7 @@ class RecordingSource(Source):
         self._latest_depth = -1
         self.position = 0
         self._anchor = None
+        self._last: tuple[str, int] | None = None
         if self.depth_topic:
             self.pairer = DepthPairer()
 
@@ -172,8 +182,8 @@ class RecordingSource(Source):
                 self.camera_info, self.transform = depth_topics.camera_info(entry)
             else:
                 self._pending.append(entry)
-        except (ValueError, KeyError, IndexError) as exc:  # DecodeError is a ValueError
-            raise SourceError(f"{entry.topic}: {exc}") from None
+        except Rejected as exc:  # a side record: dropped, the frames go on
+            self.rejects.add(exc)
         return True
 
     def _look_ahead(self, stamp: int) -> None:
@@ -193,8 +203,10 @@ class RecordingSource(Source):
             return None
         try:
             depth = depth_topics.depth_image(pairing.depth)
-        except (ValueError, KeyError) as exc:
-            raise SourceError(f"{self.depth_topic}: {exc}") from None
+        except Rejected as exc:
+            self.rejects.add(exc)
+            self.pairer.reject(pairing, "missing")
+            return None
         if depth.shape != (height, width):
             self.pairer.reject(pairing, "wrong_size")
             return None
@@ -204,7 +216,7 @@ class RecordingSource(Source):
         return depth
 
     def seek(self, frame: int) -> None:
-        self._restart()
+        self._restart()  # the order check starts again too: what was skipped is not decoded
         while self.position < frame:
             while not self._pending:
                 if not self._pull():
@@ -212,19 +224,32 @@ class RecordingSource(Source):
             self._pending.popleft()
             self.position += 1
 
-    def _decode(self, entry) -> tuple[np.ndarray, int]:
+    def _decode(self, entry) -> tuple[np.ndarray, int, str]:
+        """The image, its media time and its camera run (exact Frames; "" for ROS images), or
+        Rejected: the one boundary of a recorded frame (ROS ones through sources/ros2_cdr.py)."""
+        from services.sources import ros2_cdr
         from shared import messages as m
-        from shared import rosmsg
-        from shared.frames import frame_image
+        from shared.frames import FrameTooLarge, frame_image
 
+        if not self.exact:
+            img, stamp = ros2_cdr.image(entry.data, entry.schema, edge="mcap")
+            return img, stamp or entry.log_time, ""
         try:
-            if self.exact:
-                frame = m.decode(entry.data, m.Frame)
-                return frame_image(frame), frame.stamp_ns
-            msg = rosmsg.deserialize(entry.data, entry.schema)
-            return rosmsg.bgr_from_image(msg), rosmsg.stamp_ns(msg) or entry.log_time
-        except (m.DecodeError, rosmsg.ImageError, ValueError, KeyError) as exc:
-            raise SourceError(f"{self.topic} message {self.position}: {exc}") from None
+            frame = m.decode(entry.data, m.Frame)
+            return frame_image(frame), frame.stamp_ns, frame.stream
+        except FrameTooLarge as exc:
+            raise Rejected("mcap", "too_large", f"{self.topic} message {self.position}: {exc}") from None
+        except (m.DecodeError, ValueError, KeyError, TypeError) as exc:
+            raise Rejected("mcap", "undecodable", f"{self.topic} message {self.position}: {exc}") from None
+
+    def _check_order(self, stream: str, stamp: int) -> None:
+        """Rejected for a frame of the same run no newer than the last one: a duplicate record
+        (same stamp) or one out of order (older). A new run (a loop) starts the order again."""
+        last = self._last
+        if last is not None and last[0] == stream and stamp <= last[1]:
+            reason = "duplicate" if stamp == last[1] else "out_of_order"
+            raise Rejected("mcap", reason, f"{self.topic} message {self.position}: stamp {stamp} after {last[1]}")
+        self._last = (stream, stamp)
 
     def _pace(self, stamp: int) -> None:
         """Wait until ``stamp`` is due: as far after the first frame as it was recorded."""
@@ -248,7 +273,8 @@ class RecordingSource(Source):
                 raise EndOfStream
         entry = self._pending.popleft()
         self.position += 1
-        img, stamp = self._decode(entry)
+        img, stamp, stream = self._decode(entry)
+        self._check_order(stream, stamp)
         self._look_ahead(stamp)
         if self.depth_topic:
             self.depth = self._paired_depth(stamp, img.shape[1], img.shape[0])
@@ -274,6 +300,9 @@ def read_frames(spec: str):
                 img = source.read()
             except EndOfStream:
                 return
+            except Rejected as exc:  # counted in the source; the frames after it still come
+                source.rejects.add(exc)
+                continue
             yield index, source.stamp_ns, img
             index += 1
     finally:
