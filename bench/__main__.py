@@ -24,6 +24,7 @@ BENCHES = [
     "depth",
     "recording",
     "zones",
+    "startup",
 ]
 
 
