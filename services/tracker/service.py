@@ -21,7 +21,7 @@ from msgspec import Meta
 from services.tracker.byte_tracker import ByteTracker, TrackerConfig, warm
 from services.tracker.camera_state import CameraState
 from services.tracker.checkpoint import Checkpointing
-from services.tracker.durability import CheckpointFile, EventJournal, state_paths
+from services.tracker.durability import CheckpointFile, EventJournal, StateDiskError, state_paths
 from services.tracker.events import EventBuilder
 from services.tracker.publish import TrackPublishing
 from services.tracker.reorder import Reorderer
@@ -116,7 +116,10 @@ class TrackerService(TrackPublishing, Checkpointing):
         self.checkpoint_file = CheckpointFile(checkpoint_path) if s.state_dir else None
         self.journal = EventJournal(journal_path) if s.state_dir else None
         self.restart_note = ""
-        self._restore()
+        try:
+            self._restore()  # it rewrites the journal: a full folder shows at once
+        except StateDiskError as exc:
+            self._state_disk_failed(exc)
         self.dirty = False
         self.last_checkpoint = 0.0
         self.pubs: dict[tuple[str, str], zenoh.Publisher] = {}
@@ -172,7 +175,20 @@ class TrackerService(TrackPublishing, Checkpointing):
             )
 
     # -- the worker ------------------------------------------------------------------------------
+    def _state_disk_failed(self, exc: StateDiskError) -> None:
+        """The state folder refused a write: what we promised to keep is not kept, so carrying on
+        would hang a lossless run or lie after a restart. Say so and exit 70 for the supervisor."""
+        self.svc.info["error"] = exc.message
+        self.svc.fatal(exc.message)
+
     def run(self) -> int:
+        try:
+            return self._run()
+        except StateDiskError as exc:  # the last checkpoint, at the end
+            self._state_disk_failed(exc)
+            return 70
+
+    def _run(self) -> int:
         spent = warm()  # compiled once after an install: before ready, not in the first frame
         if spent > 2.0:
             self.svc.log.info("compiled the tracker's update step in %.0f s (cached for the next start)", spent)
@@ -187,13 +203,16 @@ class TrackerService(TrackPublishing, Checkpointing):
                 kind, sample = None, None
             now = time.monotonic()
             with self.svc.guard("handler"):  # one bad message must not take the tracker down
-                fps = rate.tick(self._handle(kind, sample, now))
-                if fps is not None:
-                    self.svc.gauges["fps"] = fps
-                    self._update_stats()
-                if self.lossless and self.dirty and now - self.last_checkpoint >= self.s.checkpoint_interval_s:
-                    self._checkpoint(now)
-                    last_ack = 0.0
+                try:
+                    fps = rate.tick(self._handle(kind, sample, now))
+                    if fps is not None:
+                        self.svc.gauges["fps"] = fps
+                        self._update_stats()
+                    if self.lossless and self.dirty and now - self.last_checkpoint >= self.s.checkpoint_interval_s:
+                        self._checkpoint(now)
+                        last_ack = 0.0
+                except StateDiskError as exc:  # a full disk is not one bad message
+                    self._state_disk_failed(exc)
                 if self.lossless and now - last_ack >= 0.25:
                     self._send_acks()
                     last_ack = now
