@@ -78,7 +78,6 @@ class AuthorityCounts:
         same_run = told.get("stream", stream) in ("", stream)
         if same_run and "tracked" in told:
             snap["frames_tracked"] = max(snap["frames_tracked"], told["tracked"])
-            snap["frames_detected"] = max(snap["frames_detected"], told["tracked"])
         # Unique objects: this camera run's (a looping source starts a run per loop) from the
         # tracker when it has told us, and since start from the events and the tracker alike.
         since_start = dict(snap["unique"])
@@ -87,12 +86,7 @@ class AuthorityCounts:
         snap["unique_since_start"] = {k: v for k, v in sorted(since_start.items()) if v}
         if same_run and "unique" in told:
             snap["unique"] = {k: v for k, v in sorted(told["unique"].items()) if v}
-        snap["frames_skipped"] = self.skipped.get(camera_id, 0)
+        snap["frames_skipped"] = self.skipped.get(camera_id, 0)  # the motion gate's, as seen here
         if snap.get("end_of_stream_seq") is not None:
-            expected = snap["end_of_stream_seq"] + 1
-            snap["lost"] = {
-                "frame": expected - snap["frames_in"],
-                "detections": max(0, snap["frames_in"] - snap["frames_detected"] - snap["frames_skipped"]),
-                "tracks": max(0, snap["frames_detected"] - snap["frames_tracked"]),
-            }
+            snap["lost"] = {**snap["lost"], "frame": snap["end_of_stream_seq"] + 1 - snap["frames_in"]}
         return snap

@@ -49,3 +49,47 @@ def skipped(counts: dict[str, dict[str, int]]) -> dict[str, int]:
         for camera, n in counts.get(quantity, {}).items():
             out[camera] = out.get(camera, 0) + n
     return out
+
+
+def totals(services: list[dict]) -> dict[str, dict[str, int]]:
+    """Every detector instance's counts (``services``: the stats document's entries), summed by
+    camera (``ALL_CAMERAS``: a total not split by camera)."""
+    out: dict[str, dict[str, int]] = {}
+    for entry in services:
+        if entry.get("service") != "detector":
+            continue
+        for quantity, by_camera in detector_counts(entry.get("counters", {})).items():
+            into = out.setdefault(quantity, {})
+            for camera, n in by_camera.items():
+                into[camera] = into.get(camera, 0) + n
+    return out
+
+
+def camera_split(camera_id: str, cam: dict, detectors: dict[str, dict[str, int]], only_camera: bool) -> dict:
+    """A camera's three counts and what is lost beyond them, from its stats entry ``cam`` and
+    the detectors' ``totals`` (a total not split by camera is this camera's only when it is the
+    only one). The monitor's own counts win where they are more (a restarted detector)."""
+
+    def told(quantity: str) -> int:
+        by_camera = detectors.get(quantity, {})
+        return by_camera.get(camera_id, by_camera.get(ALL_CAMERAS, 0) if only_camera else 0)
+
+    gate_skipped = max(told("frames_gate_skipped"), cam.get("frames_skipped", 0))
+    dropped = told("frames_dropped")
+    seen = cam.get("stages", {}).get("detections", {}).get("frames", 0)  # the gate's skips not counted
+    tracked = cam.get("frames_tracked", 0)
+    frames_in = cam.get("frames_in", 0)
+    # A frame inferred twice (a replica's work redone after a kill) is one frame detected.
+    inferred = min(told("frames_detected"), max(0, frames_in - gate_skipped))
+    # The tracker tracks the gate's skipped frames too: what it tracked beyond them was inferred.
+    detected = max(seen, inferred, tracked - gate_skipped)
+    return {
+        "frames_detected": detected,
+        "frames_gate_skipped": gate_skipped,
+        "frames_dropped": dropped,
+        "lost": {
+            **cam.get("lost", {}),
+            "detections": max(0, frames_in - detected - gate_skipped - dropped),
+            "tracks": max(0, detected + gate_skipped - tracked),
+        },
+    }

@@ -27,6 +27,13 @@ from services.monitor.detector_counts import detector_counts, skipped
 
 LATENCY_BUCKETS = (0.005, 0.01, 0.02, 0.03, 0.05, 0.075, 0.1, 0.15, 0.2, 0.3, 0.5, 1.0, 2.0, 5.0)
 
+DETECTOR_COUNTS = {
+    "frames_detected": "Frames a detector inferred, per camera ('' for a total not split by camera)",
+    "frames_gate_skipped": "Frames a detector did not infer because its motion gate saw nothing move, per camera",
+    "frames_dropped": "Frames a detector's live flow dropped for a newer one, per camera",
+}
+"""The detectors' three counts, as ``visionmesh_detector_<count>_total``."""
+
 disable_created_metrics()
 
 
@@ -130,6 +137,11 @@ class Metrics:
             ["camera", "service", "instance"],
             r,
         )
+        # The three counts that stay separate (detector_counts.py), each as its detector says.
+        self.detector_frames = {
+            quantity: CopiedCounter(f"visionmesh_detector_{quantity}", doc, ["camera", "service", "instance"], r)
+            for quantity, doc in DETECTOR_COUNTS.items()
+        }
         self.cpu = CopiedCounter(
             "visionmesh_process_cpu_seconds",
             "CPU time of the service's process (services on the monitor's host)",
@@ -152,8 +164,12 @@ class Metrics:
         """Copy what a service's Status says: a detector's skipped frames per camera, and (on
         this host) its process's CPU and memory."""
         if status.service == "detector":
-            for camera, n in skipped(detector_counts(status.counters)).items():
+            counts = detector_counts(status.counters)
+            for camera, n in skipped(counts).items():
                 self.skipped.labels(camera, status.service, status.instance).set(n)
+            for quantity, by_camera in counts.items():
+                for camera, n in by_camera.items():
+                    self.detector_frames[quantity].labels(camera, status.service, status.instance).set(n)
         if status.host == self._host.split(".")[0] or status.host == self._host:
             usage = process_usage(status.pid)
             if usage is not None:
@@ -185,7 +201,8 @@ class Metrics:
             }:
                 if labels and labels[names.index("camera")] == camera:
                     metric.remove(*labels)
-        self.skipped.remove_where("camera", camera)
+        for copied in (self.skipped, *self.detector_frames.values()):
+            copied.remove_where("camera", camera)
 
     def exposition(self) -> bytes:
         """Every metric in the Prometheus text format, for /metrics."""

@@ -9,6 +9,7 @@ from collections.abc import Callable
 
 from services.monitor.authority import AuthorityCounts
 from services.monitor.book import CameraBook
+from services.monitor.detector_counts import QUANTITIES, camera_split, totals
 from services.monitor.stats import Services
 
 
@@ -27,14 +28,23 @@ class StatsReport:
         self.lock, self.clock = lock, clock
 
     def snapshot(self) -> dict:
-        """The stats document, JSON-ready."""
+        """The stats document, JSON-ready. Each camera's frames are counted in one place each:
+        ``frames_detected``, ``frames_gate_skipped`` (the motion gate), ``frames_dropped`` (live
+        flow), and ``lost`` what none of them explains; ``detectors``: the three summed over
+        every detector and camera."""
         now = self.clock()
         with self.lock:
-            return {
-                "stamp_ns": now,
-                "cameras": {
-                    cid: self.authority.with_authority(cid, cam.snapshot(now))
-                    for cid, cam in sorted(self.cameras.stats.items())
-                },
-                "services": self.services.snapshot(),
+            cameras = {
+                cid: self.authority.with_authority(cid, cam.snapshot(now))
+                for cid, cam in sorted(self.cameras.stats.items())
             }
+            services = self.services.snapshot()
+        detectors = totals(services)
+        for cid, cam in cameras.items():
+            cam.update(camera_split(cid, cam, detectors, len(cameras) == 1))
+        return {
+            "stamp_ns": now,
+            "cameras": cameras,
+            "services": services,
+            "detectors": {q: sum(detectors.get(q, {}).values()) for q in QUANTITIES},
+        }

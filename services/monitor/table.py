@@ -32,6 +32,10 @@ def stats_table(stats: dict) -> str:
                 f"  {stage:<11}{_f(s.get('fps')):>7}{_f(s.get('frames')):>9}{_f(s.get('seq_gaps')):>7}"
                 f"{_f(lat.get('p50')):>9}{_f(lat.get('p95')):>9}{_f(lat.get('p99')):>9}"
             )
+        lines.append(
+            f"  {'detector':<11}detected {c.get('frames_detected', 0)}, gate-skipped"
+            f" {c.get('frames_gate_skipped', 0)}, dropped {c.get('frames_dropped', 0)}"
+        )
         inf = c.get("inference_ms", {})
         lines.append(
             f"  {'inference':<11}{'':>7}{'':>9}{'':>7}{_f(inf.get('p50')):>9}"
