@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import math
 import secrets
 import time
+from pathlib import Path
 from typing import Annotated, Literal
 
 import cv2
@@ -13,9 +15,11 @@ import zenoh
 from msgspec import Meta
 
 from services.camera.lossless import EXIT_NO_CONSUMER, LosslessSender, ResumeState
-from services.camera.rgbd_publish import RGBDPublisher
+from services.camera.rgbd_publish import RGBDPublisher, parse_camera_info, parse_extrinsics
 from services.camera.snapshots import Snapshots
 from services.sources.rejects import Rejected
+from services.sources.rgbd import intrinsics_from
+from services.sources.ros2_cdr import MAX_SIDE, checked_intrinsics
 from services.sources.source import (
     EndOfStream,
     SourceError,
@@ -25,9 +29,10 @@ from services.sources.source import (
     redact,
     sleep_until,
 )
-from services.up.checks import check_fps
 from shared import assets, keys
 from shared import messages as m
+from shared.checks import check_fps, check_writable_file
+from shared.frames import MAX_PIXELS
 from shared.rates import RateWindow
 from shared.service import Service, serve
 from shared.settings import CommonSettings, UsageError, add_flags, load
@@ -120,7 +125,12 @@ class CameraSettings(CommonSettings, kw_only=True, forbid_unknown_fields=True):
     base_frame: Annotated[str, Meta(description="the frame --extrinsics map into")] = "base_link"
 
 
+MAX_WAIT_S = 86_400.0
+"""The longest any of the camera's waits and timeouts may be set to (a day)."""
+
+
 def validate(s: CameraSettings) -> None:
+    """Every flag checked before anything is opened: a UsageError (one line, exit 2) naming it."""
     try:
         keys.check_camera_id(s.camera_id)
     except ValueError as exc:
@@ -128,13 +138,48 @@ def validate(s: CameraSettings) -> None:
     check_fps(s.fps)
     if s.fps == 0 and s.flow != "lossless":
         raise UsageError("invalid setting fps: 0 (as fast as possible) needs --flow lossless")
-    if s.resize:
+    resize_of(s.resize)
+    if 0 <= s.end_frame <= s.start_frame:
+        raise UsageError(f"invalid setting end_frame: {s.end_frame} is not after start_frame {s.start_frame}")
+    for name in ("credit_timeout_s", "frame_deadline_s", "no_consumer_timeout_s", "end_wait_s", "reconnect_max_s"):
+        value = getattr(s, name)
+        if not math.isfinite(value) or value > MAX_WAIT_S:
+            raise UsageError(f"invalid setting {name}: {value:g} must be a number of seconds up to {MAX_WAIT_S:g}")
+    check_geometry(s)
+    if s.flow == "lossless" and s.state_dir:
+        check_writable_file(str(Path(s.state_dir) / f"camera-{s.camera_id}.state"), "state_dir")
+
+
+def resize_of(text: str) -> tuple[int, int] | None:
+    """The ``--resize`` size, checked against the largest frame consumers decode."""
+    if not text:
+        return None
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise UsageError(f"invalid setting resize: {text!r}, expected WxH") from None
+    if w <= 0 or h <= 0 or max(w, h) > MAX_SIDE or w * h > MAX_PIXELS:
+        raise UsageError(
+            f"invalid setting resize: {text!r}: each side 1-{MAX_SIDE}, at most {MAX_PIXELS} pixels"
+            f" ({MAX_PIXELS // 4096}x4096)"
+        )
+    return w, h
+
+
+def check_geometry(s: CameraSettings) -> None:
+    """--camera-info finite and physically possible (as the ros2 boundary checks a robot's),
+    --extrinsics a transform."""
+    table = parse_camera_info(s.camera_info)
+    if table is not None:
         try:
-            w, h = (int(v) for v in s.resize.lower().split("x"))
-        except ValueError:
-            w = h = 0
-        if w <= 0 or h <= 0:
-            raise UsageError(f"invalid setting resize: {s.resize!r}, expected WxH")
+            width, height = int(table.get("width", 640)), int(table.get("height", 480))
+            intr = intrinsics_from(table, width, height)
+            checked_intrinsics(intr, "settings")
+        except Rejected as exc:
+            raise UsageError(f"invalid setting camera_info: {exc.detail}") from None
+        except (TypeError, ValueError) as exc:
+            raise UsageError(f"invalid setting camera_info: {exc}") from None
+    parse_extrinsics(s.extrinsics, s.base_frame, f"{s.camera_id}_optical_frame")
 
 
 def source_spec(s: CameraSettings) -> str:
@@ -162,7 +207,7 @@ class Camera:
         self.run_over = False
         """Lossless, looping: the source reached its end; the next run starts once all are retired."""
         self._backoff = backoff_delays(0.5, s.reconnect_max_s)
-        self.size = tuple(int(v) for v in s.resize.lower().split("x")) if s.resize else None
+        self.size = resize_of(s.resize)
         k = self.svc.keys
         self.header_pub = self.svc.publisher(k.header(s.camera_id), m.Frame, express=True)
         self.svc.info.update(camera_id=s.camera_id, source=redact(s.source), flow=s.flow, stream=self.stream)

@@ -23,6 +23,7 @@ class Rejected(SourceError):
         super().__init__(f"{edge} input rejected ({reason}): {detail}")
         self.edge = edge
         self.reason = reason
+        self.detail = detail
 
     @property
     def counter(self) -> str:

@@ -146,8 +146,10 @@ def checked_intrinsics(intr: Intrinsics, edge: str = EDGE) -> Intrinsics:
     """``intr`` if its numbers are finite and physically possible, else Rejected (camera_info)."""
     lo, hi = FOCAL_RANGE_PX
     numbers = (intr.fx, intr.fy, intr.cx, intr.cy, *intr.d)
-    if not all(math.isfinite(v) for v in numbers) or not (lo <= intr.fx <= hi and lo <= intr.fy <= hi):
-        raise Rejected(edge, "camera_info", f"fx {intr.fx:g} fy {intr.fy:g} cx {intr.cx:g} cy {intr.cy:g}")
+    if not all(math.isfinite(v) for v in numbers):
+        raise Rejected(edge, "camera_info", f"fx, fy, cx, cy and d must be finite: {numbers}")
+    if not (lo <= intr.fx <= hi and lo <= intr.fy <= hi):
+        raise Rejected(edge, "camera_info", f"fx {intr.fx:g}, fy {intr.fy:g}: focal lengths are {lo:g}-{hi:g} px")
     if max(intr.width, intr.height) > MAX_SIDE or abs(intr.cx) > hi or abs(intr.cy) > hi:
-        raise Rejected(edge, "camera_info", f"{intr.width}x{intr.height}, cx {intr.cx:g} cy {intr.cy:g}")
+        raise Rejected(edge, "camera_info", f"{intr.width}x{intr.height}, cx {intr.cx:g} cy {intr.cy:g} out of range")
     return intr
