@@ -5,9 +5,11 @@ A Zenoh peer of the pipeline (``-e``) with a second session to the robot's ``rmw
 camera (all, or those named) it publishes ``/<cam>/detections`` and ``/<cam>/tracks``
 (vision_msgs/Detection2DArray), ``/<cam>/annotations`` (foxglove_msgs/ImageAnnotations) and
 ``/<cam>/image_raw`` / ``/<cam>/image_raw/compressed``, each only while a ROS subscriber matches:
-frames are not even subscribed to while nobody watches an image topic. With depth it adds
-``/<cam>/detections_3d``, ``/<cam>/tracks_3d`` (vision_msgs/Detection3DArray), ``/<cam>/camera_info``
-and the cameras' static transforms on ``/tf_static`` (services/ros2/spatial.py). See docs/ros2.md.
+frames are not even subscribed to while nobody watches an image topic. When depth appears (the
+camera's first ``vm/<cam>/camera_info``) it advertises ``/<cam>/detections_3d``, ``/<cam>/tracks_3d``
+(vision_msgs/Detection3DArray), ``/<cam>/camera_info`` and the cameras' static transforms on
+``/tf_static`` (services/ros2/spatial.py); a camera without depth has none of them. Frame ids
+follow services/ros2/frames.py, as recordings do. See docs/ros2.md.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ import zenoh
 from msgspec import Meta
 
 from services.ros2 import wire
+from services.ros2.frames import optical_frame_id
 from services.ros2.node import NodeConfig, RosNode, RosPublisher, default_domain
 from services.ros2.spatial import Spatial
 from shared import messages as m
@@ -201,7 +204,7 @@ class Bridge:
             if cam in self.cams or (self.s.cameras and cam not in self.s.cameras):
                 return self.cams.get(cam)
             base = wire.ros_name(cam)
-            frame_id = self.s.optical_frame.format(cam=cam) if self.s.optical_frame else f"{cam}_optical_frame"
+            frame_id = optical_frame_id(cam, self.s.optical_frame)
 
             def pub(suffix: str, typename: str, qos: wire.QoS) -> RosPublisher:
                 return self.node.publisher(self.node.topic(f"{base}/{suffix}", self.remap), typename, qos)
@@ -215,10 +218,6 @@ class Bridge:
                 pub("image_raw", rosmsg.IMAGE, iq) if self.s.images else None,
                 pub("image_raw/compressed", rosmsg.COMPRESSED_IMAGE, iq) if self.s.images else None,
             )
-            if self.spatial is not None:
-                topics.detections_3d = pub("detections_3d", rosmsg.DETECTION3D_ARRAY, rq)
-                topics.tracks_3d = pub("tracks_3d", rosmsg.DETECTION3D_ARRAY, rq)
-                topics.camera_info = pub("camera_info", rosmsg.CAMERA_INFO, rq)
             for image_pub in (topics.image, topics.compressed):
                 if image_pub is not None:
                     image_pub.on_matching(lambda _matching: self.watch.set())
@@ -234,6 +233,22 @@ class Bridge:
             )
             self.watch.set()
             return topics
+
+    def _spatial_topics(self, cam: str, topics: CameraTopics) -> None:
+        """Depth appeared for ``cam`` (its first CameraInfo): advertise its camera_info and 3D topics."""
+        if topics.camera_info is not None:
+            return
+        base = wire.ros_name(cam)
+        rq = self.results_qos
+
+        def pub(suffix: str, typename: str) -> RosPublisher:
+            return self.node.publisher(self.node.topic(f"{base}/{suffix}", self.remap), typename, rq)
+
+        with self.cams_lock:
+            topics.detections_3d = pub("detections_3d", rosmsg.DETECTION3D_ARRAY)
+            topics.tracks_3d = pub("tracks_3d", rosmsg.DETECTION3D_ARRAY)
+            topics.camera_info = pub("camera_info", rosmsg.CAMERA_INFO)
+        self.svc.log.info("%s has depth: advertising camera_info, detections_3d and tracks_3d", cam)
 
     def _send(self, pub: RosPublisher | None, msg, counter: str) -> None:
         """Serialise and send ``msg`` if a subscriber matches; nothing at all otherwise."""
@@ -260,6 +275,7 @@ class Bridge:
             if stream == "camera_info":
                 info = self.svc.decode(sample, m.CameraInfo)
                 if info is not None and self.spatial is not None:
+                    self._spatial_topics(cam, topics)
                     self.spatial.on_info(info, topics.camera_info, topics.frame_id)
                 continue
             if stream == "tracks":

@@ -69,7 +69,7 @@ def test_detection3d_array_has_the_located_objects_only():
 def test_positions_in_the_optical_frame_get_an_upright_box():
     dets = _dets(_detection([0.1, 0.2, 3.0], position_frame="cam0_optical_frame"))
     assert box_frame(dets, _info(base_frame_id="", base_from_optical=[]), "x") == (
-        "cam0_optical_frame",
+        "x",  # the CameraInfo's name for the optical frame is renamed to ours (services/ros2/frames.py)
         (0.0, 0.0, 0.0, 1.0),
     )
     assert box_frame(_dets(), _info(), "x")[0] == "base_link"  # no object: the camera's base frame
