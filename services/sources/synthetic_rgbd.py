@@ -1,4 +1,5 @@
-"""A synthetic RGB-D scene with known ground truth: flat figures at known 3D positions. Pure.
+"""A synthetic RGB-D scene with known ground truth: flat figures at known 3D positions. Pure,
+except that a scene without figures of its own reads its people from the assets folder once.
 
 Each figure is an image (a person crop, or a drawn stand-in) on a billboard that faces the
 camera: ``height_m`` tall, as wide as its aspect ratio says, centred at ``position`` in the base
@@ -14,10 +15,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import cv2
 import numpy as np
 
+from shared import assets
 from shared.geometry import Intrinsics, StaticTransform, undistort
 
 
@@ -142,8 +145,39 @@ def _background(w: int, h: int) -> np.ndarray:
     return cv2.merge([grey, grey, (grey * 0.9).astype(np.uint8)])
 
 
+PERSON_CROPS = (
+    ("000000007511.jpg", (379, 242, 508, 480)),
+    ("000000009483.jpg", (37, 62, 182, 480)),
+    ("000000001000.jpg", (510, 190, 639, 471)),
+)
+"""People cut from the assets' COCO images (``images/``) with YOLOX-Nano's own boxes on them:
+composited at 3-6 m, each scores above 0.8, so a synthetic scene shows people the model finds."""
+
+
+def person_crop(index: int, images: Path | None = None) -> np.ndarray | None:
+    """Person ``index`` (mod the list) of PERSON_CROPS, from ``images`` (default: the assets
+    folder's ``images/``, ``--assets`` / ``$VISIONMESH_ASSETS``); None where it is not there."""
+    if images is None:
+        folder = assets.override_dir()
+        images = folder / "images" if folder is not None else None
+    if images is None:
+        return None
+    name, (x1, y1, x2, y2) = PERSON_CROPS[index % len(PERSON_CROPS)]
+    img = cv2.imread(str(images / name), cv2.IMREAD_COLOR)
+    if img is None or img.shape[0] < y2 or img.shape[1] < x2:
+        return None
+    return img[y1:y2, x1:x2].copy()
+
+
 def drawn_figure(seed: int, width: int = 60, height: int = 180) -> np.ndarray:
-    """A drawn stand-in for a person (head, body, legs), for scenes without crops."""
+    """A figure for a scene with none of its own: a real person (``person_crop``) where the
+    assets folder has its image, so the model detects it; else a drawn stand-in, which it does not."""
+    crop = person_crop(seed)
+    return crop if crop is not None else cartoon_figure(seed, width, height)
+
+
+def cartoon_figure(seed: int, width: int = 60, height: int = 180) -> np.ndarray:
+    """A drawn stand-in for a person (head, body, legs): YOLOX-Nano finds nothing in it."""
     rng = np.random.default_rng(seed)
     img = np.full((height, width, 3), 120, np.uint8)
     colour = tuple(int(c) for c in rng.integers(40, 220, 3))
