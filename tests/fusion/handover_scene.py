@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -54,30 +55,25 @@ FPS = 5.0
 MEDIA_START_S = 1_305_031_102.0  # TUM's own era: never the wall clock
 CAMB_PHASE_S = 0.07  # camB's shutter, a fraction of a frame after camA's
 
-CAMERAS = {
+POSITIONS: dict[str, tuple[float, float, float]] = {"camA": (0.0, 1.5, 1.2), "camB": (0.0, -1.5, 1.2)}
+CAMERAS: dict[str, dict[str, Any]] = {  # each camera's CameraInfo-like table
     "camA": {
-        "position": (0.0, 1.5, 1.2),
-        "info": {
-            "width": 640,
-            "height": 480,
-            "fx": 525.0,
-            "fy": 525.0,
-            "cx": 319.5,
-            "cy": 239.5,
-            "distortion_model": "plumb_bob",
-            "d": [-0.18, 0.04, 0.0007, -0.0005, 0.0],
-        },
+        "width": 640,
+        "height": 480,
+        "fx": 525.0,
+        "fy": 525.0,
+        "cx": 319.5,
+        "cy": 239.5,
+        "distortion_model": "plumb_bob",
+        "d": [-0.18, 0.04, 0.0007, -0.0005, 0.0],
     },
-    "camB": {
-        "position": (0.0, -1.5, 1.2),
-        "info": {"width": 640, "height": 480, "fx": 600.0, "fy": 600.0, "cx": 322.0, "cy": 236.0, "d": []},
-    },
+    "camB": {"width": 640, "height": 480, "fx": 600.0, "fy": 600.0, "cx": 322.0, "cy": 236.0, "d": []},
 }
 OPTICAL_IN_BASE = Rotation.from_matrix([[0, 0, 1], [-1, 0, 0], [0, -1, 0]])  # x_opt=-y, y_opt=-z, z_opt=x
 
 
 def intrinsics(camera: str) -> Intrinsics:
-    i = CAMERAS[camera]["info"]
+    i = CAMERAS[camera]
     return Intrinsics(
         i["width"], i["height"], i["fx"], i["fy"], i["cx"], i["cy"], i.get("distortion_model", "none"), tuple(i["d"])
     )
@@ -85,7 +81,7 @@ def intrinsics(camera: str) -> Intrinsics:
 
 def pose(camera: str) -> StaticTransform:
     q = OPTICAL_IN_BASE.as_quat()
-    return StaticTransform(CAMERAS[camera]["position"], tuple(q), "base_link", f"{camera}_optical_frame")
+    return StaticTransform(POSITIONS[camera], tuple(q), "base_link", f"{camera}_optical_frame")
 
 
 def extrinsics_text(camera: str) -> str:
@@ -129,7 +125,7 @@ def write_tum(folder: Path, images: Path, camera: str) -> int:
     for kind in ("rgb", "depth"):
         listing = "".join(f"{s} {kind}/{s}.png\n" for s in lines)
         (folder / f"{kind}.txt").write_text(f"# {kind} images\n# timestamp filename\n{listing}")
-    (folder / "camera_info.json").write_text(json.dumps({**CAMERAS[camera]["info"], "depth_scale": 1000.0}))
+    (folder / "camera_info.json").write_text(json.dumps({**CAMERAS[camera], "depth_scale": 1000.0}))
     return len(lines)
 
 
@@ -137,8 +133,7 @@ def settings_toml(folders: dict[str, Path]) -> str:
     """A settings file with one [[cameras]] entry per camera: its folder, intrinsics and pose."""
     out = []
     for camera, folder in folders.items():
-        info = CAMERAS[camera]["info"]
-        table = ", ".join(f"{k} = {json.dumps(v)}" for k, v in info.items())
+        table = ", ".join(f"{k} = {json.dumps(v)}" for k, v in CAMERAS[camera].items())
         out.append(
             f'[[cameras]]\ncamera_id = "{camera}"\nsource = "{folder}"\n'
             f'extrinsics = "{extrinsics_text(camera)}"\nbase_frame = "base_link"\ncamera_info = {{ {table} }}\n'

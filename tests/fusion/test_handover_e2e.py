@@ -111,7 +111,7 @@ def _one_by_one_layout(recordings, mesh, yolox_model, tmp: Path) -> tuple[dict, 
     wait_for(lambda: len(mesh.live_tokens("detector")) >= 2, 120, 0.2, what="two detector replicas")
 
     def camera(cam: str):
-        info = json.dumps(hs.CAMERAS[cam]["info"])
+        info = json.dumps(hs.CAMERAS[cam])
         return mesh.start(
             cam,
             "camera",
