@@ -33,6 +33,9 @@ def main(argv: list[str] | None = None) -> int:
         return 0 if argv else 2
     name, rest = argv[0], argv[1:]
     prog = f"visionmesh {name}"
+    from shared.zsession import init_logging  # zenoh: not for --help
+
+    init_logging()
     try:
         if name not in COMMANDS:
             raise UsageError(f"unknown command {name!r} (choose from {', '.join(COMMANDS)})")

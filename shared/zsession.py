@@ -21,6 +21,7 @@ import logging
 import re
 import socket
 from collections.abc import Sequence
+from typing import Literal
 
 import zenoh
 
@@ -127,7 +128,7 @@ def closed_config(
     *,
     listen: Sequence[str] = (),
     connect: Sequence[str] = (),
-    mode: str = "peer",
+    mode: Literal["peer", "client", "router"] = "peer",
     shm: bool = True,
     cfg: Sequence[str] = (),
 ) -> zenoh.Config:
@@ -220,3 +221,22 @@ def zenoh_error_text(exc: BaseException) -> str:
         notes = [part.strip()[2:] for part in line.split("\\n") if part.strip().startswith("= ")]
         line = "not JSON5" + (f" at {where.group(1)}" if where else "") + (f": {notes[0]}" if notes else "")
     return line[:200]
+
+
+def init_logging() -> None:
+    """Zenoh's own log, as zenoh-python's examples set it up: ``RUST_LOG`` when set (e.g.
+    ``RUST_LOG=zenoh=debug``), else errors only. Every entry point calls it first."""
+    zenoh.init_log_from_env_or("error")
+
+
+def selector(key: str, **parameters: object) -> zenoh.Selector:
+    """``key?name=value;...`` built by Zenoh (zenoh.Parameters), not by hand; None values are
+    left out."""
+    given = {name: str(value) for name, value in parameters.items() if value is not None}
+    return zenoh.Selector(key, zenoh.Parameters(given)) if given else zenoh.Selector(key)
+
+
+def query_parameters(query: zenoh.Query) -> dict[str, str]:
+    """A query's parameters (``?seq=3;stream=rgb``) as Zenoh parses them."""
+    # zenoh's stub types Parameters.__iter__ as returning a list; at run time it is an iterator
+    return dict(query.parameters)  # type: ignore[call-overload]
