@@ -72,11 +72,16 @@ def usable_cpus() -> int:
 _PR_SET_PDEATHSIG = 1
 
 
-def _die_with_parent() -> None:  # runs in the child between fork and exec
-    try:
-        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
-    except (OSError, AttributeError):
-        pass
+def _die_with(parent: int):
+    def die_with_parent() -> None:  # runs in the child between fork and exec
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
+        except (OSError, AttributeError):
+            return
+        if os.getppid() != parent:  # the parent died between fork and prctl: no signal will come
+            os._exit(1)
+
+    return die_with_parent
 
 
 def spawn(argv: list[str], env: dict | None = None, **popen_args) -> subprocess.Popen:
@@ -87,7 +92,7 @@ def spawn(argv: list[str], env: dict | None = None, **popen_args) -> subprocess.
     get it: one started by a worker thread would die with the thread."""
     die = sys.platform == "linux" and threading.current_thread() is threading.main_thread()
     return subprocess.Popen(
-        argv, env=env, start_new_session=True, preexec_fn=_die_with_parent if die else None, **popen_args
+        argv, env=env, start_new_session=True, preexec_fn=_die_with(os.getpid()) if die else None, **popen_args
     )
 
 
