@@ -9,6 +9,80 @@ from __future__ import annotations
 
 import threading
 from collections import OrderedDict
+from collections.abc import Callable, Iterator
+from typing import Generic, TypeVar
+
+K = TypeVar("K")
+V = TypeVar("V")
+
+
+def accept_only(names: list[str] | tuple[str, ...] | frozenset[str]) -> Callable[[str], bool]:
+    """A filter of names (``--cameras a,b``): accepts those, or every name when none are given."""
+    if not names:
+        return bool  # every camera id is a non-empty name
+    return frozenset(names).__contains__
+
+
+class BoundedMap(Generic[K, V]):
+    """Per-peer state (per camera, per replica) in at most ``max_keys`` entries: a new key beyond
+    that evicts the key used least recently, and ``evicted`` counts them. State kept for any
+    key a peer may invent costs at most ``max_keys`` entries. Not thread-safe: callers lock.
+
+    ``on_evict(key, value)`` is told of each eviction (to fold a value's counts into a total)."""
+
+    def __init__(self, max_keys: int, on_evict: Callable[[K, V], None] | None = None):
+        if max_keys < 1:
+            raise ValueError("max_keys must be >= 1")
+        self.max_keys = max_keys
+        self.evicted = 0
+        self._on_evict = on_evict
+        self._items: OrderedDict[K, V] = OrderedDict()
+
+    def get(self, key: K, default: V | None = None) -> V | None:
+        """The value of ``key`` (now the most recently used), or ``default``."""
+        value = self._items.get(key)
+        if value is None:
+            return default
+        self._items.move_to_end(key)
+        return value
+
+    def setdefault_with(self, key: K, make: Callable[[], V]) -> V:
+        """The value of ``key``, made with ``make()`` (evicting the oldest beyond the bound) if absent."""
+        value = self.get(key)
+        if value is None:
+            value = self[key] = make()
+        return value
+
+    def __setitem__(self, key: K, value: V) -> None:
+        if key in self._items:
+            self._items.move_to_end(key)
+        self._items[key] = value
+        while len(self._items) > self.max_keys:
+            old_key, old = self._items.popitem(last=False)
+            self.evicted += 1
+            if self._on_evict is not None:
+                self._on_evict(old_key, old)
+
+    def __getitem__(self, key: K) -> V:
+        return self._items[key]
+
+    def __contains__(self, key: object) -> bool:
+        return key in self._items
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def __iter__(self) -> Iterator[K]:
+        return iter(self._items)
+
+    def pop(self, key: K, default: V | None = None) -> V | None:
+        return self._items.pop(key, default)
+
+    def items(self):
+        return self._items.items()
+
+    def values(self):
+        return self._items.values()
 
 
 class LatestPerKey:

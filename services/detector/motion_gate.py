@@ -27,6 +27,7 @@ from collections import deque
 from dataclasses import dataclass, field
 
 from shared import messages as m
+from shared.handlers import BoundedMap
 
 REASONS = ("motion", "track", "detection", "keepalive", "unknown")
 
@@ -130,15 +131,23 @@ class GateBook:
     (stream) restarts seqs, so only the Motions are forgotten: stamps are wall-clock, and the
     tracker keeps its tracks across runs."""
 
-    def __init__(self, config: GateConfig = GateConfig()):
+    def __init__(self, config: GateConfig = GateConfig(), max_cameras: int = 256):
+        """At most ``max_cameras`` cameras are kept (the least recently seen goes first:
+        ``evicted``), so Motion for invented cameras costs bounded memory."""
         self.config = config
-        self.cameras: dict[str, CameraGate] = {}
+        self.cameras: BoundedMap[str, CameraGate] = BoundedMap(max_cameras)
         self._cond = threading.Condition()
+
+    @property
+    def evicted(self) -> int:
+        """Cameras let go for newer ones beyond ``max_cameras``."""
+        return self.cameras.evicted
 
     def _camera(self, camera_id: str, stream: str | None = None) -> CameraGate:
         cam = self.cameras.get(camera_id)
         if cam is None:
-            cam = self.cameras[camera_id] = CameraGate(stream=stream or "")
+            cam = CameraGate(stream=stream or "")
+            self.cameras[camera_id] = cam
         elif stream is not None and cam.stream != stream:
             cam.stream = stream
             cam.motion.clear()
@@ -146,7 +155,7 @@ class GateBook:
 
     def on_motion(self, msg: m.Motion, now_s: float) -> None:
         """Record a frame's Motion (safe from a Zenoh callback) and wake a frame waiting for it."""
-        boxes = tuple(tuple(b) for b in msg.boxes)
+        boxes = tuple((b[0], b[1], b[2], b[3]) for b in msg.boxes)
         info = MotionInfo(msg.seq, bool(boxes), boxes, (msg.width, msg.height))
         with self._cond:
             cam = self._camera(msg.camera_id, msg.stream)

@@ -1,66 +1,164 @@
-"""The detector's live-flow split among its replicas: which frames are this replica's.
+"""Live flow: which frames are this replica's, and the newest-wins slot they wait in.
 
-Frames are split by seq among the live replicas, found through liveliness: no coordinator, and
-a join or leave rebalances at the next frame. A replica counts only while it sends heartbeats
-(shared.handlers.ReplicaSet). A mixin of DetectorService (service.py), which owns ``svc``,
-``session``, ``replicas``, ``latest`` and ``last_seq``.
+``ReplicaSplit``: frames are split by seq among the live replicas, found through liveliness:
+no coordinator, and a join or leave rebalances at the next frame. A replica counts only while it
+sends heartbeats (shared.handlers.ReplicaSet): a token alone (spoofed, or a replica still
+loading) would take a share of the frames that nobody detects. It also counts the frames of ours
+that never reached a worker (``frames_dropped``: the newest-wins slot replaced them, or the
+transport lost them).
+
+``LiveIntake``: a frame's way in. The Zenoh callback (``offer``) drops frames of other replicas
+from the attachment alone, before they can take the slot from one of ours; a worker's ``take``
+checks again (the split may have changed meanwhile), asks the motion gate, and only then copies
+the pixels.
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
+from typing import Protocol
 
 import zenoh
 
 from shared import messages as m
+from shared.handlers import BoundedMap, LatestPerKey, ReplicaSet
+from shared.service import Service
+
+MAX_SEQ = 2**63 - 1
+"""A seq as the schema allows it (FrameHeader, read before the frame is decoded, is not checked)."""
+MAX_GAP = 100_000
+"""A seq jump beyond this many frames (about an hour at 30 fps) is a renumbering, not drops: a
+forged seq must not inflate ``frames_dropped`` past what a Status can carry."""
+
+
+class Gate(Protocol):
+    """The motion gate (services/detector/gating.py): skip this frame? (it publishes the skip)."""
+
+    def skips(self, camera_id: str, header: m.FrameHeader) -> bool: ...
 
 
 class ReplicaSplit:
-    """Which frames are this replica's (a mixin of DetectorService)."""
+    """This replica's share of the live frames, and the count of ours that were dropped."""
 
-    def _on_replica(self, sample: zenoh.Sample) -> None:
+    def __init__(
+        self,
+        svc: Service,
+        members: ReplicaSet,
+        ask_status: Callable[[str, Callable[[], None]], None],
+        *,
+        max_cameras: int = 256,
+    ):
+        """``ask_status(instance, on_answer)``: query a replica's Status, calling ``on_answer()``
+        when one comes (the shell does it with a Zenoh get)."""
+        self.svc = svc
+        self.members = members
+        self._ask_status = ask_status
+        self._last_seq: BoundedMap[str, tuple[str, int]] = BoundedMap(max_cameras, on_evict=self._evicted)
+
+    def _evicted(self, _camera_id: str, _last: tuple[str, int]) -> None:
+        self.svc.counters["evicted.drop_counts"] += 1
+
+    # -- liveliness and heartbeats (Zenoh callbacks) ----------------------------------------
+    def on_token(self, sample: zenoh.Sample) -> None:
         try:
-            _, instance = self.svc.keys.parse_service(sample.key_expr)
+            _, instance = self.svc.keys.parse_service(str(sample.key_expr))
         except ValueError:
             return
         alive = sample.kind == zenoh.SampleKind.PUT
-        self.replicas.on_token(instance, alive, time.monotonic())
+        self.members.on_token(instance, alive, time.monotonic())
         if alive and instance != self.svc.instance:
             # Its Status now rather than at its next heartbeat (up to a second): a replica that
             # answers is a real one, and both sides agree on the split before the first frame.
-            def on_reply(reply) -> None:
-                if reply.ok is not None:
-                    self.replicas.on_heartbeat(instance, time.monotonic())
-
             with self.svc.guard("replica_query"):
-                self.session.get(
-                    self.svc.keys.stats("detector", instance), zenoh.handlers.Callback(on_reply), timeout=2.0
-                )
+                self._ask_status(instance, lambda: self.members.on_heartbeat(instance, time.monotonic()))
 
-    def _on_replica_status(self, sample: zenoh.Sample) -> None:
+    def on_status(self, sample: zenoh.Sample) -> None:
         try:
-            _, instance = self.svc.keys.parse_service(sample.key_expr)
+            _, instance = self.svc.keys.parse_service(str(sample.key_expr))
         except ValueError:
             return
-        self.replicas.on_heartbeat(instance, time.monotonic())
+        self.members.on_heartbeat(instance, time.monotonic())
 
-    def _mine(self, seq: int) -> bool:
-        return self.replicas.owns(seq, time.monotonic())
+    # -- the split ---------------------------------------------------------------------------
+    def owns(self, seq: int) -> bool:
+        return self.members.owns(seq, time.monotonic())
 
-    def _on_live_frame(self, sample: zenoh.Sample) -> None:
-        """Live: frames of other replicas are dropped here, from the attachment, before they
-        can take the newest-wins slot from one of ours."""
+    def admit(self, camera_id: str, stream: str, seq: int) -> bool:
+        """Is this frame ours? Counts those that are not, and the frames of ours dropped since
+        the last one of ours admitted (a seq gap, in replica strides)."""
+        if not self.owns(seq):
+            self.svc.counters["frames_for_other_replicas"] += 1
+            return False
+        prev = self._last_seq.get(camera_id)
+        if prev is not None and prev[0] == stream and prev[1] < seq <= prev[1] + MAX_GAP:
+            stride = len(self.members.members(time.monotonic()))
+            self.svc.counters["frames_dropped"] += max(0, (seq - prev[1]) // stride - 1)
+        self._last_seq[camera_id] = (stream, seq)
+        return True
+
+    def update_gauges(self) -> None:
+        now = time.monotonic()
+        self.svc.gauges["replicas"] = len(self.members.members(now))
+        self.svc.counters["replicas_silent"] = self.members.silent(now)
+
+
+class LiveIntake:
+    """Live frames in: the newest per camera wins; a worker takes only frames of ours that the
+    gate lets through."""
+
+    def __init__(
+        self,
+        svc: Service,
+        latest: LatestPerKey,
+        split: ReplicaSplit,
+        serves: Callable[[str], bool],
+        gate: Gate | None = None,
+    ):
+        self.svc = svc
+        self.latest = latest
+        self.split = split
+        self.serves = serves
+        self.gate = gate
+
+    def offer(self, sample: zenoh.Sample) -> None:
+        """The frame subscription's callback: drop frames of other replicas, hold the rest."""
         header = m.decode_header(sample.attachment)
-        if header is not None and not self._mine(header.seq):
+        if header is not None and not self.split.owns(header.seq):
             self.svc.counters["frames_for_other_replicas"] += 1
             return
         self.latest(sample)
 
-    def _count_dropped(self, frame: m.Frame) -> None:
-        """Live flow: frames of ours between two we detected were dropped (skipped or lost)."""
-        prev = self.last_seq.get(frame.camera_id)
-        if prev is not None and prev[0] == frame.stream and frame.seq > prev[1]:
-            self.svc.counters["frames_dropped"] += max(
-                0, (frame.seq - prev[1]) // len(self.replicas.members(time.monotonic())) - 1
-            )
-        self.last_seq[frame.camera_id] = (frame.stream, frame.seq)
+    def pending(self) -> int:
+        return self.latest.pending()
+
+    def take(self, timeout: float) -> m.Frame | None:
+        """The next frame of ours to detect, or None (none came, not ours, skipped, malformed).
+        With the gate, ours and the gate's decision come from the attachment, before decoding."""
+        sample = self.latest.take(timeout)
+        if sample is None:
+            return None
+        if self.gate is None:
+            return self._decoded(sample)
+        header = m.decode_header(sample.attachment)
+        camera_id = self._camera(sample)
+        if header is None or camera_id is None or not 0 <= header.seq <= MAX_SEQ:
+            return self._decoded(sample)  # the gate needs the attachment: the frame itself says
+        if not self.serves(camera_id) or not self.split.admit(camera_id, header.stream, header.seq):
+            return None
+        if self.gate.skips(camera_id, header):
+            return None  # before any pixel is copied
+        frame = self.svc.decode(sample, m.Frame)
+        return frame if frame is not None and self.serves(frame.camera_id) else None
+
+    def _camera(self, sample: zenoh.Sample) -> str | None:
+        try:
+            return self.svc.keys.parse(str(sample.key_expr))[0]
+        except ValueError:
+            return None
+
+    def _decoded(self, sample: zenoh.Sample) -> m.Frame | None:
+        frame = self.svc.decode(sample, m.Frame)
+        if frame is None or not self.serves(frame.camera_id):
+            return None
+        return frame if self.split.admit(frame.camera_id, frame.stream, frame.seq) else None

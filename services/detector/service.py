@@ -9,30 +9,30 @@ Either flow runs ``workers`` frames at once, each in its own thread on the one m
 
 from __future__ import annotations
 
-import queue
-import threading
+import functools
 import time
-from collections import deque
 from typing import Annotated, Literal
 
 import numpy as np
 import zenoh
 from msgspec import Meta
 
-from services.detector.gating import MotionGating
+from services.detector.gating import MotionGate
 from services.detector.layout import layout
 from services.detector.localize import DepthLocalizer
-from services.detector.lossless_credits import LosslessCredits
-from services.detector.model import ModelError, load_model
-from services.detector.replicas import ReplicaSplit
+from services.detector.lossless_credits import Credits, LosslessIntake, open_credit_publisher
+from services.detector.model import Detector, ModelError, load_model
+from services.detector.motion_gate import GateBook, GateConfig
+from services.detector.publish import DetectionPublisher, PostOptions, open_detections_publisher
+from services.detector.replicas import LiveIntake, ReplicaSplit
 from services.detector.workers import WorkerPool
 from shared import assets
-from shared import messages as m
-from shared.credits import DEFAULT_WINDOW, CreditGiver
+from shared.credits import DEFAULT_WINDOW
 from shared.faults import fault
-from shared.handlers import LatestPerKey, ReplicaSet
+from shared.handlers import LatestPerKey, ReplicaSet, accept_only
 from shared.procs import usable_cpus
-from shared.service import Service, about_frame, serve
+from shared.rates import RateWindow
+from shared.service import Service, serve
 from shared.settings import CommonSettings, UsageError, add_flags, load
 
 UnitFloat = Annotated[float, Meta(ge=0, le=1)]
@@ -140,148 +140,143 @@ def threads_for(s: DetectorSettings) -> int | None:
     return s.threads or layout(s.flow, 1, usable_cpus(), workers=s.workers)[1] or None
 
 
-class DetectorService(WorkerPool, LosslessCredits, ReplicaSplit, MotionGating):
-    """The detector's Zenoh shell: subscriptions, publishing and stats; the worker pool, the
-    credits, the replica split and the motion gate are its parts (workers.py,
-    lossless_credits.py, replicas.py, gating.py)."""
+class DetectorService:
+    """The detector's Zenoh shell: it builds the parts, wires them to its subscriptions, and
+    refreshes credits and gauges. The parts, each handed what it needs:
 
-    def __init__(self, session: zenoh.Session, s: DetectorSettings, detector):
+    * the intake: ``LiveIntake`` with the ``ReplicaSplit`` (replicas.py) or ``LosslessIntake``
+      with the ``Credits`` (lossless_credits.py);
+    * the ``MotionGate`` (gating.py), live flow with ``--motion-gate``;
+    * the ``WorkerPool`` (workers.py), on the model (model.py);
+    * the ``DetectionPublisher`` (publish.py), with the ``DepthLocalizer`` (localize.py).
+
+    A live frame's path enters each part once (traced in tests/detector/test_det_path.py):
+    replicas.py (the subscription's callback ``LiveIntake.offer``: ours? then the newest-wins
+    slot, until a worker's ``take``: still ours?) -> gating.py (skip?) -> workers.py (prepare and
+    infer) -> publish.py (post-process, put) -> localize.py (3D). The model (model.py,
+    letterbox.py, decode.py) and the gate's rules (motion_gate.py) are pure cores the parts call.
+    """
+
+    def __init__(self, session: zenoh.Session, s: DetectorSettings, detector: Detector):
         self.s = s
         self.session = session
-        self.detector = detector
-        self.svc = Service(session, "detector", s)
-        self.gate, self._gate_subs = self._open_gate(session) if s.motion_gate else (None, [])
-        self.localizer = DepthLocalizer(session, self.svc, s.extrinsics, s.base_frame, s.depth_tolerance_ms or None)
-        self.class_filter = detector.class_ids_for(s.classes) if s.classes else None
-        # What is not set follows the model's own family, as its own tools do (yolo predict).
-        self.nms = dict(detector.defaults)
-        if s.score is not None:
-            self.nms["score"] = s.score
-        if s.iou is not None:
-            self.nms["iou"] = s.iou
-        if s.per_class_nms is not None:
-            self.nms["agnostic"] = not s.per_class_nms
+        self.svc = svc = Service(session, "detector", s)
         self.lossless = s.flow == "lossless"
-        self.publishers: dict[str, zenoh.Publisher] = {}
-        self.credit_pubs: dict[str, zenoh.Publisher] = {}
-        self.givers: dict[str, CreditGiver] = {}
-        self.givers_lock = threading.Lock()
-        self.inference_ms: deque[float] = deque(maxlen=200)
         self.workers = workers_for(s)
-        self.lock = threading.Lock()
-        self.last_seq: dict[str, tuple[str, int]] = {}
-        self.svc.info.update(
+        self._serves = accept_only(s.cameras)
+        svc.info.update(
             model=detector.name,
             family=detector.family,
             flow=s.flow,
             providers=",".join(detector.session.get_providers()),
             workers=str(self.workers),
         )
-        k = self.svc.keys
+        if s.motion_gate and self.lossless:
+            raise UsageError("--motion-gate needs --flow live (a lossless run infers every frame)")
+        self.localizer = DepthLocalizer(session, svc, s.extrinsics, s.base_frame, s.depth_tolerance_ms or None)
+        book = GateBook(GateConfig(keepalive_fps=s.keepalive_fps, hold_s=s.motion_hold_s, wait_s=s.motion_wait_s))
+        self.publisher = DetectionPublisher(
+            svc,
+            detector,
+            post_options(s, detector),
+            self.localizer,
+            functools.partial(open_detections_publisher, svc, self.lossless),
+            on_inferred=book.on_inferred if s.motion_gate else None,
+        )
+        self.gate = MotionGate(svc, book, self.publisher.skipped, detector.name) if s.motion_gate else None
+        self.split = ReplicaSplit(svc, ReplicaSet(svc.instance), self._ask_status)
+        self.credits = Credits(svc, s.window, self.workers, functools.partial(open_credit_publisher, svc), self._serves)
+        self.intake: LiveIntake | LosslessIntake
         if self.lossless:
-            # Only the frames assigned to us reach us, on a key of our own.
-            self.inbox: queue.SimpleQueue = queue.SimpleQueue()
-            self._frame_sub = session.declare_subscriber(k.assigned_frame("*", self.svc.instance), self.inbox.put)
-            self._camera_sub = session.liveliness().declare_subscriber(
-                k.liveliness("camera", "*"), self._on_camera, history=True
-            )
+            self.intake = LosslessIntake(svc, self.credits)
         else:
-            self.latest = LatestPerKey()
-            self._frame_sub = session.declare_subscriber(k.frame("*"), self._on_live_frame)
-            self._camera_sub = None
-        # Live flow splits frames by seq among the live replicas, found through liveliness:
-        # no coordinator, and a join or leave rebalances at the next frame. A replica counts
-        # only while it sends heartbeats: a token alone (spoofed, or a replica still loading)
-        # would take a share of the frames that nobody detects.
-        self.replicas = ReplicaSet(self.svc.instance)
-        self._replica_subs = [
-            session.liveliness().declare_subscriber(k.liveliness("detector", "*"), self._on_replica, history=True),
-            session.declare_subscriber(k.status("detector", "*"), self._on_replica_status),
-        ]
-
-    def _serves(self, camera_id: str) -> bool:
-        return not self.s.cameras or camera_id in self.s.cameras
-
-    def _publish(self, frame: m.Frame, output, transform, preprocess_ms: float, inference_ms: float) -> None:
-        s = self.s
-        t1 = time.perf_counter()
-        result = self.detector.postprocess(
-            output,
-            transform,
-            score=self.nms["score"],
-            iou=self.nms["iou"],
-            agnostic=self.nms["agnostic"],
-            max_det=s.max_det,
-            classes=self.class_filter,
+            self.intake = LiveIntake(svc, LatestPerKey(), self.split, self._serves, self.gate)
+        self.pool = WorkerPool(
+            svc,
+            detector,
+            self.intake,
+            self.publisher,
+            workers=self.workers,
+            lossless=self.lossless,
+            done=self.credits.done if self.lossless else None,
         )
-        t2 = time.perf_counter()
-        self.inference_ms.append(inference_ms)
+        self._subs = self._subscribe(session)
+
+    def _subscribe(self, session: zenoh.Session) -> list:
+        k, liveliness = self.svc.keys, session.liveliness()
+        if self.lossless:  # only the frames assigned to us reach us, on a key of our own
+            subs = [
+                session.declare_subscriber(k.assigned_frame("*", self.svc.instance), self.intake.offer),
+                liveliness.declare_subscriber(k.liveliness("camera", "*"), self.credits.on_camera, history=True),
+            ]
+        else:
+            subs = [session.declare_subscriber(k.frame("*"), self.intake.offer)]
         if self.gate is not None:
-            self.gate.on_inferred(frame.camera_id, frame.stamp_ns, float(result.scores.max(initial=0.0)))
-        detections = [
-            m.Detection(class_id=int(c), label=result.label(int(c)), score=float(sc), box=[float(v) for v in box])
-            for box, sc, c in zip(result.boxes.tolist(), result.scores.tolist(), result.class_ids.tolist())
+            subs += [
+                session.declare_subscriber(k.motion("*"), self.gate.on_motion),
+                session.declare_subscriber(k.tracks("*"), self.gate.on_tracks),
+            ]
+        return subs + [
+            liveliness.declare_subscriber(k.liveliness("detector", "*"), self.split.on_token, history=True),
+            session.declare_subscriber(k.status("detector", "*"), self.split.on_status),
         ]
-        self._publish_detections(frame, detections, preprocess_ms, inference_ms, (t2 - t1) * 1e3)
 
-    def _publish_detections(
-        self,
-        frame: m.Frame,
-        detections: list[m.Detection],
-        preprocess_ms: float,
-        inference_ms: float,
-        postprocess_ms: float,
-    ) -> None:
-        msg = m.Detections(
-            **about_frame(frame),
-            model=self.detector.name,
-            instance=self.svc.instance,
-            preprocess_ms=preprocess_ms,
-            inference_ms=inference_ms,
-            postprocess_ms=postprocess_ms,
-            publish_ns=time.time_ns(),
-            frame_read_ns=frame.read_ns,
-            detections=detections,
-        )
-        self.localizer.fill(msg)  # 3D where the camera sends depth (services/detector/localize.py)
-        payload = m.encode(msg)
-        with self.lock:  # workers publish in turn: one publisher per camera, exact counters
-            pub = self.publishers.get(frame.camera_id)
-            if pub is None:
-                pub = self.publishers[frame.camera_id] = self.svc.publisher(
-                    self.svc.keys.detections(frame.camera_id), m.Detections, lossless=self.lossless
-                )
-            with self.svc.guard("publish"):
-                pub.put(payload)
-            self.svc.counters["frames_detected"] += 1
+    def _ask_status(self, instance: str, on_answer) -> None:
+        def on_reply(reply) -> None:
+            if reply.ok is not None:
+                on_answer()
+
+        self.session.get(self.svc.keys.stats("detector", instance), zenoh.handlers.Callback(on_reply), timeout=2.0)
+
+    def run(self) -> int:
+        """Start the workers, refresh credits and gauges until stopped, then join the workers."""
+        self.svc.ready()
+        self.pool.start()
+        rate, counted = RateWindow(), self.svc.counters["frames_detected"]
+        while not self.svc.stop_event.wait(self.s.credit_interval_s if self.lossless else 0.25):
+            if self.lossless:
+                self.credits.refresh()  # credits are states, so a lost one heals
+            done = self.svc.counters["frames_detected"]
+            fps, counted = rate.tick(done - counted), done
+            if fps is not None:
+                self.svc.gauges["fps"] = fps
+                self._update_gauges()
+        self.pool.join(timeout=5)
+        return 0
 
     def _update_gauges(self) -> None:
-        now = time.monotonic()
-        self.svc.gauges["replicas"] = len(self.replicas.members(now))
-        self.svc.counters["replicas_silent"] = self.replicas.silent(now)
+        svc = self.svc
+        self.split.update_gauges()
         # For the supervisor's watchdog: frames waiting while the work does not advance.
-        self.svc.counters["work_done"] = self.svc.counters["frames_detected"]
-        with self.givers_lock:
-            held = sum(g.holding for g in self.givers.values())
-        self.svc.gauges["work_waiting"] = float(held if self.lossless else self.latest.pending())
-        if self.inference_ms:
-            values = np.fromiter(self.inference_ms, float)
-            self.svc.gauges["inference_ms_mean"] = float(values.mean())
-            self.svc.gauges["inference_ms_p95"] = float(np.percentile(values, 95))
-        if not self.lossless:
-            self.svc.counters["frames_skipped"] = self.latest.replaced
-            self.svc.counters["frames_evicted"] = self.latest.evicted
+        svc.counters["work_done"] = svc.counters["frames_detected"]
+        svc.gauges["work_waiting"] = float(self.intake.pending())
+        if self.publisher.inference_ms:
+            values = np.fromiter(self.publisher.inference_ms, float)
+            svc.gauges["inference_ms_mean"] = float(values.mean())
+            svc.gauges["inference_ms_p95"] = float(np.percentile(values, 95))
+        if isinstance(self.intake, LiveIntake):
+            svc.counters["frames_skipped"] = self.intake.latest.replaced
+            svc.counters["frames_evicted"] = self.intake.latest.evicted
+        if self.gate is not None:
+            svc.counters["evicted.gate_cameras"] = self.gate.book.evicted
 
     def close(self) -> None:
         self.localizer.close()
-        self._frame_sub.undeclare()
-        for sub in self._gate_subs:
+        for sub in self._subs:
             sub.undeclare()
-        for sub in self._replica_subs:
-            sub.undeclare()
-        if self._camera_sub is not None:
-            self._camera_sub.undeclare()
         self.svc.close()
+
+
+def post_options(s: DetectorSettings, detector: Detector) -> PostOptions:
+    """How the model's output becomes detections: the flags, else the model family's defaults."""
+    return PostOptions.of(
+        detector.defaults,
+        score=s.score,
+        iou=s.iou,
+        per_class_nms=s.per_class_nms,
+        max_det=s.max_det,
+        classes=detector.class_ids_for(s.classes) if s.classes else None,
+    )
 
 
 def open_detector(s: DetectorSettings):
