@@ -6,6 +6,10 @@ ones, which Foxglove cannot decode), served by foxglove-sdk: open Foxglove,
 (annotations ``/cam0/annotations``) and a Plot panel on ``/stats/...`` fields. No extension is
 needed. The SDK only sends a channel to the clients that subscribed to it; frames are converted
 only while some client watches an image channel.
+
+Clients connect to ``ws_gate.WsGate``, which accepts both names of the protocol
+(``foxglove.sdk.v1`` and ``foxglove.websocket.v1``), bounds what each client frame may cost
+(``ws_filter.py``) and relays to the SDK's server on a loopback port.
 """
 
 from __future__ import annotations
@@ -20,6 +24,8 @@ from msgspec import Meta
 
 from services.recorder.convert import Images, Mirror
 from services.recorder.tap import Tap
+from services.recorder.ws_filter import Limits
+from services.recorder.ws_gate import WsGate
 from shared import messages as m
 from shared.service import Service, serve
 from shared.settings import CommonSettings, UsageError, add_flags, load
@@ -37,6 +43,10 @@ class FoxgloveSettings(CommonSettings, kw_only=True, forbid_unknown_fields=True)
     queue: Annotated[
         int, Meta(description="messages waiting for conversion before new ones are dropped (counted)", ge=1)
     ] = 64
+    max_clients: Annotated[int, Meta(description="WebSocket clients at once (more: HTTP 503)", ge=1, le=1024)] = 32
+    max_subscriptions: Annotated[
+        int, Meta(description="channels one client may subscribe to (per message and in all)", ge=1, le=65536)
+    ] = 1024
     ros_distro: Annotated[
         Literal["humble", "jazzy", "kilted", "rolling"], Meta(description="ROS 2 message definitions")
     ] = "jazzy"
@@ -69,15 +79,23 @@ class FoxgloveBridge:
     def __init__(self, session: zenoh.Session, s: FoxgloveSettings):
         self.s = s
         self.ctx = foxglove.Context()
-        try:
-            self.server = foxglove.start_server(name="visionmesh", host=s.host, port=s.port, context=self.ctx)
+        try:  # loopback only: clients come through the gate
+            self.server = foxglove.start_server(name="visionmesh", host="127.0.0.1", port=0, context=self.ctx)
         except Exception as exc:  # noqa: BLE001  foxglove raises its own error types
-            raise UsageError(f"cannot serve on {s.host}:{s.port}: {exc}") from None
+            raise UsageError(f"cannot start the Foxglove server: {exc}") from None
         self.svc = Service(
             session, "tool", msgspec.structs.replace(s, instance=s.instance or f"foxglove-{os.getpid()}")
         )
+        limits = Limits(max_clients=s.max_clients, max_subscriptions=s.max_subscriptions)
+        self.gate = WsGate(self.svc, s.host, s.port, self.server.port, limits)
+        try:
+            port = self.gate.start()
+        except OSError as exc:
+            self.server.stop()
+            self.svc.close()
+            raise UsageError(f"cannot serve on {s.host}:{s.port}: {exc}") from None
         self.mirror = LiveMirror(self.ctx, s.images, s.jpeg_quality, s.ros_distro, json_channels=True)
-        self.url = f"ws://{s.host}:{self.server.port}"
+        self.url = f"ws://{s.host}:{port}"
         self.svc.info.update(url=self.url)
         self.tap = Tap(self.svc, s.keys or [f"{s.prefix}/**"], self.mirror.handle, s.queue)
 
@@ -91,6 +109,7 @@ class FoxgloveBridge:
 
     def close(self) -> None:
         self.tap.close(drain_timeout_s=2.0)
+        self.gate.stop()
         self.server.stop()
         self.svc.close()
 
