@@ -16,6 +16,8 @@ import socket
 import threading
 import time
 from collections import defaultdict
+from collections.abc import Callable
+from typing import cast
 
 import zenoh
 
@@ -96,14 +98,19 @@ def is_panic(exc: BaseException) -> bool:
     return type(exc).__name__ == "PanicException"
 
 
+_MAX_COUNT = 2**63 - 1
+"""The largest count a Status carries (MessagePack's int64): a counter past it is clamped, so
+the Status, heartbeat and stats reply, is always encodable."""
+
+
 def _capped(entries: dict, n: int) -> dict:
     """The first ``n`` entries whose names the schema accepts: a Status we send is never refused."""
-    out = {}
+    out: dict = {}
     for key, value in list(entries.items()):
         if len(out) >= n:
             break
         if len(key) <= 256 and not _CONTROL.search(key):
-            out[key] = value
+            out[key] = max(-_MAX_COUNT, min(value, _MAX_COUNT)) if isinstance(value, int) else value
     return out
 
 
@@ -147,13 +154,13 @@ class Service:
         self.log = logging.getLogger(f"visionmesh.{kind}")
         self.warn = RateLimitedLog(self.log)
         self.max_payload = int(settings.max_payload_mb * 1024 * 1024)
-        self.state = "starting"
+        self.state: m.ServiceState = "starting"
         self.counters: dict[str, int] = defaultdict(int)
         self.gauges: dict[str, float] = {}
         self.info: dict[str, str] = {}
         self.started_ns = time.time_ns()
         self.stop_event = threading.Event()
-        self._token = None
+        self._token: zenoh.LivelinessToken | None = None
         self._status_pub = session.declare_publisher(
             self.keys.status(kind, self.instance), encoding=zenoh.Encoding(m.Status.wire_encoding())
         )
@@ -205,10 +212,31 @@ class Service:
             self.info["last_error"] = f"{what}: {exc!r}"[:200]
             self.warn.warning(f"guard:{what}", f"{what} failed: {exc!r}")
 
-    def worker(self, name: str, step, *, max_failures: int = 20) -> threading.Thread:
-        """A daemon thread calling ``step()`` until the service stops, each call guarded. After
-        ``max_failures`` failures in a row it cannot carry on: the process exits (status 70) so
-        the supervisor restarts it, rather than keep a heartbeat with a dead worker."""
+    def worker(self, name: str, step: Callable[[], object], *, max_failures: int = 20) -> threading.Thread:
+        """Run ``step()`` over and over in a daemon thread named ``name`` until the service stops:
+        the one way a service runs a worker thread, with one failure policy.
+
+        Failure policy:
+
+        * each call is guarded (``guard(name)``): an exception, a zenoh panic included, is
+          counted as ``counters["<name>_errors"]``, logged at a limited rate, and the next call
+          follows (one bad frame does not end a worker);
+        * ``max_failures`` failed calls in a row mean the worker cannot carry on: ``fatal()``
+          logs why, sets ``state = "error"`` and ``info["error"]``, publishes that Status and
+          exits the process with status 70 (``EXIT_WORKER_DIED``) so that the supervisor
+          restarts it; a heartbeat never outlives its worker. ``max_failures=1``: the first
+          failure is fatal (a thread whose state is lost when a call fails);
+        * Ctrl-C and ``SystemExit`` pass through (``FATAL``).
+
+        Writing a step: it does one unit of work and returns, and it waits only with a timeout
+        (``queue.get(timeout=0.05)``, ``stop_event.wait(0.25)``), so the thread sees
+        ``stop_event`` soon after ``close()``. State kept from one call to the next lives in
+        the object the step is a method of. Expected per-item failures (a malformed frame)
+        are better counted by the step itself under their own name.
+
+        Adopting it in a service: replace ``threading.Thread(target=loop)``, where ``loop`` is
+        ``while not stop_event.is_set(): body()``, by ``svc.worker("name", body)``, and join the
+        thread it returns after ``stop_event`` is set (``thread.join(timeout=2)``)."""
 
         def run() -> None:
             failures = 0
@@ -218,16 +246,18 @@ class Service:
                     step()
                 failures = failures + 1 if self.counters.get(f"{name}_errors", 0) > before else 0
                 if failures >= max_failures:
-                    self.fatal(f"worker {name} failed {failures} times in a row")
+                    self.fatal(f"worker {name} failed {failures} times in a row: {self.info.get('last_error', '')}")
 
         thread = threading.Thread(target=run, name=name, daemon=True)
         thread.start()
         return thread
 
     def fatal(self, reason: str) -> None:
-        """Say why, try to publish an ``error`` status, and exit the process at once."""
+        """Say why, try to publish an ``error`` status (``info["error"]``: the reason), and exit
+        the process at once with status 70 for the supervisor."""
         self.log.error("%s: exiting so that the supervisor restarts this %s", reason, self.kind)
         self.state = "error"
+        self.info["error"] = reason
         self.info["last_error"] = reason
         with contextlib.suppress(BaseException):
             self._status_pub.put(m.encode(self.status()))
@@ -254,7 +284,7 @@ class Service:
     # -- status ------------------------------------------------------------------------------
     def status(self) -> m.Status:
         return m.Status(
-            service=self.kind,
+            service=cast(m.ServiceKind, self.kind),  # the schema refuses another kind on encode
             instance=self.instance,
             host=socket.gethostname(),
             pid=os.getpid(),

@@ -73,3 +73,46 @@ def test_a_worker_that_cannot_carry_on_exits_the_process():
     )
     assert result.returncode == EXIT_WORKER_DIED, result.stderr[-2000:]
     assert "worker work failed 3 times in a row" in result.stderr
+
+
+def test_a_worker_that_fails_says_so_in_its_status_before_it_exits():
+    """The failure policy of Service.worker: counted, logged, state error with the reason, exit 70."""
+    code = textwrap.dedent("""
+        import threading, zenoh
+        from shared import messages as m
+        from shared.service import Service
+        from shared.settings import CommonSettings
+        from shared.zsession import closed_config
+        session = zenoh.open(closed_config(cfg=["listen/endpoints:[]"]))
+        svc = Service(session, "tool", CommonSettings(instance="dies"))
+        seen = []
+        svc._status_pub = type("P", (), {"put": lambda self, payload: seen.append(m.decode(payload, m.Status))})()
+        calls = []
+        def step():
+            calls.append(1)
+            if len(calls) > 2:  # two good calls, then it cannot carry on
+                raise OSError(28, "No space left on device")
+        real_exit = __import__("os")._exit
+        def report(code):
+            st = seen[-1]
+            print("STATUS", st.state, st.counters.get("work_errors"), st.info.get("error"), flush=True)
+            real_exit(code)
+        __import__("os")._exit = report
+        svc.worker("work", step, max_failures=2)
+        threading.Event().wait(20)
+    """)
+    result = subprocess.run(
+        [sys.executable, "-c", code], check=False, cwd=REPO, capture_output=True, text=True, timeout=30
+    )
+    assert result.returncode == EXIT_WORKER_DIED, result.stderr[-2000:]
+    line = next(x for x in result.stdout.splitlines() if x.startswith("STATUS"))
+    assert line.startswith("STATUS error 2 worker work failed 2 times in a row"), line
+    assert "No space left on device" in line
+
+
+def test_a_counter_past_int64_is_clamped_so_the_status_still_encodes(svc):
+    svc.counters["frames_dropped"] = 2**70
+    from shared import messages as m
+
+    status = m.decode(m.encode(svc.status()), m.Status)
+    assert status.counters["frames_dropped"] == 2**63 - 1
