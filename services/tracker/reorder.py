@@ -223,3 +223,63 @@ class MediaTimeOrder:
         """The camera's items still held, oldest first: not applied yet, so not to be
         acknowledged or checkpointed as done."""
         return [item for _, _, item in self._held.get(camera_id, ())]
+
+
+class FusionOrder:
+    """The tracker's frames of every camera applied in media-time order: what sits between each
+    camera's ``Reorderer`` and tracking, so that fusion is deterministic.
+
+    ``apply(msg)`` tracks one frame (a Detections); this part only decides when. In place of
+    calling it for each frame a camera's Reorderer releases, the service calls ``take``; and
+    ``tick`` between inbox items, ``expect`` when a camera's Status shows it is running,
+    ``end`` once a camera's last frame is released by its Reorderer, and ``flush`` at the end.
+    A camera's tracks may be ended (its end of stream) only once ``holds`` is False, and frames
+    may be acknowledged or checkpointed as applied only below ``applied_below``.
+    """
+
+    def __init__(self, apply, max_wait_s: float = 1.0, max_count: int = 1024):
+        self.apply = apply
+        self.order = MediaTimeOrder(max_wait_s, max_count)
+
+    def _run(self, ready: list) -> int:
+        for msg in ready:
+            self.apply(msg)
+        return len(ready)
+
+    def take(self, msg, now: float) -> int:
+        """A frame its camera's Reorderer released; returns the frames applied (any camera's)."""
+        return self._run(self.order.push(msg.camera_id, msg.stamp_ns, msg, now))
+
+    def tick(self, now: float) -> int:
+        """Frames whose wait for a silent camera is over; returns how many were applied."""
+        return self._run(self.order.pop_ready(now))
+
+    def expect(self, camera_id: str) -> None:
+        """The camera runs (its Status says so): wait for its frames before fusing later ones."""
+        self.order.expect(camera_id)
+
+    def end(self, camera_id: str, now: float) -> int:
+        """The camera's last frame is released: wait for it no more."""
+        return self._run(self.order.end(camera_id, now))
+
+    def forget(self, camera_id: str) -> int:
+        """A camera that is gone (forgotten, refused): apply what it still had held."""
+        return self._run(self.order.forget(camera_id))
+
+    def holds(self, camera_id: str) -> bool:
+        """Frames of the camera are still waiting here (not applied yet)."""
+        return bool(self.order.held(camera_id))
+
+    def applied_below(self, camera_id: str, released_below: int) -> int:
+        """The seq below which every frame of the camera is applied, given the one below which
+        its Reorderer released them: held frames are not applied yet."""
+        held = [msg.seq for msg in self.order.held(camera_id)]
+        return min([released_below, *held])
+
+    def flush(self) -> int:
+        """Apply everything held, in media-time order (the tracker stops)."""
+        return self._run(self.order.flush())
+
+    @property
+    def stats(self) -> MediaOrderStats:
+        return self.order.stats

@@ -12,7 +12,7 @@ import pytest
 
 from services.tracker.byte_tracker import ByteTracker, TrackerConfig
 from services.tracker.events import EventBuilder
-from services.tracker.reorder import MediaTimeOrder
+from services.tracker.reorder import FusionOrder, MediaTimeOrder
 from services.tracker.spatial import Spatial
 from shared import messages as m
 from shared.geometry import localize
@@ -59,6 +59,19 @@ def test_a_full_buffer_releases_and_flush_keeps_the_order():
     assert order.forget("camC") == []
 
 
+def test_fusion_order_tells_what_is_applied():
+    applied = []
+    order = FusionOrder(lambda msg: applied.append(msg.seq), max_wait_s=5.0)
+    order.expect("camB")
+    frame = samples.detections([], "camA", 7, 1_000)
+    assert order.take(frame, now=0.0) == 0 and order.holds("camA")
+    assert order.applied_below("camA", released_below=8) == 7  # released by its Reorderer, not applied
+    assert order.take(samples.detections([], "camB", 3, 2_000), now=0.1) == 1 and applied == [7]
+    assert order.applied_below("camA", released_below=8) == 8 and not order.holds("camA")
+    assert order.tick(now=10.0) == 1 and applied == [7, 3]  # camA silent: the wait ran out
+    assert order.stats.waited_out == 1
+
+
 @pytest.fixture(scope="module")
 def observations(shared_data):
     """Each camera's Detections of the handover scene, with 3D from its depth: boxes are the
@@ -89,9 +102,6 @@ def _fused_events(observations, arrivals, ordered: bool) -> list[tuple]:
     spatial = Spatial(tolerance_m=0.5)
     trackers = {cam: ByteTracker(TrackerConfig()) for cam in observations}
     builders = {cam: EventBuilder(update_interval_s=0) for cam in observations}
-    order = MediaTimeOrder(max_wait_s=1e9)
-    for cam in observations:
-        order.expect(cam)
     published: list[m.TrackEvent] = []
 
     def apply(msg: m.Detections) -> None:
@@ -109,13 +119,18 @@ def _fused_events(observations, arrivals, ordered: bool) -> list[tuple]:
             spatial.on_event(event)
             published.append(event)
 
+    order = FusionOrder(apply, max_wait_s=1e9)  # as the tracker service composes it
+    for cam in observations:
+        order.expect(cam)
     for now, (cam, i) in enumerate(arrivals):
         msg = observations[cam][i]
-        for ready in order.push(cam, msg.stamp_ns, msg, float(now)) if ordered else [msg]:
-            apply(ready)
-        if ordered and i == len(observations[cam]) - 1:
-            for ready in order.end(cam, float(now)):
-                apply(ready)
+        if not ordered:
+            apply(msg)
+            continue
+        order.take(msg, float(now))
+        if i == len(observations[cam]) - 1:
+            order.end(cam, float(now))
+    assert order.flush() == 0  # every frame was applied once its cameras had spoken
     for cam in observations:
         for ev in builders[cam].flush(trackers[cam].flush(), cam):
             event = samples.event(ev.kind, ev.track_id, cam, ev.seq, ev.stamp_ns, event_id=0, tracker="t")
