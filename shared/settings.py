@@ -194,8 +194,9 @@ def check_file(path: str, data: dict[str, Any] | None = None) -> list[str]:
                 if not isinstance(entry, dict):
                     problems.append(f"{path}: {where} must be a table")
                     continue
-                if key not in unchecked:
-                    problems += [f"{path}: {where}: unknown key {k!r}" for k in entry if k not in fields[key]]
+                known = fields[key]
+                if known is not None:
+                    problems += [f"{path}: {where}: unknown key {k!r}" for k in entry if k not in known]
         elif isinstance(value, dict):
             problems.append(f"{path}: unknown table [{key}] (tables: {', '.join(TABLES)})")
         elif key not in everyone and not unchecked:

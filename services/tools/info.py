@@ -89,13 +89,9 @@ def info_main(args) -> int:
     return 0
 
 
-if __name__ == "__main__":  # until services/cli.py lists it: python -m services.tools.info KEY
+if __name__ == "__main__":  # python -m services.tools.info KEY: as visionmesh info KEY
     import sys
 
     from services.cli import main
 
-    sys.argv[0:1] = ["visionmesh"]
-    from services import cli
-
-    cli.COMMANDS.setdefault("info", ("services.tools.info", "a key's type, publishers and subscribers"))
     sys.exit(main(["info", *sys.argv[1:]]))

@@ -23,6 +23,7 @@ def cameras(s, settings_file: str, problems: Problems) -> list[CameraPlan]:
     entries = data.get("cameras", [])
     entries = [e if isinstance(e, dict) else {} for e in entries] if isinstance(entries, list) else []
     table = data.get("camera", {}) if isinstance(data.get("camera"), dict) else {}
+    specs: list[tuple[str, str, int | None]]
     if entries:  # (an entry that is not a table is reported by check_file)
         specs = [
             (str(e.get("camera_id", f"cam{i}")), str(e.get("source", table.get("source", "demo"))), i)

@@ -8,14 +8,11 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
-import json
 import os
 import shlex
 import shutil
-import signal
 import sys
 import tempfile
-import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Literal
@@ -26,11 +23,11 @@ from msgspec import Meta
 
 from services.detector.layout import layout
 from services.up.cameras import CameraPlan, cameras
-from services.up.preflight import ChildSpec, Problems, run_checks
-from services.up.status_line import status_line
+from services.up.preflight import ChildSpec, Interrupted, Problems, run_checks
+from services.up.run import Run, StopFlag
+from services.up.status_line import StatusDisplay
 from services.up.supervisor import Child, Supervisor
 from services.up.verdict import verdict as _verdict
-from shared import messages as m
 from shared import registry
 from shared.keys import Keys
 from shared.procs import endpoint_is_free, free_port, usable_cpus
@@ -165,7 +162,7 @@ MODULES = registry.up_services("core")
 """The services ``--services`` chooses from, in pipeline order (shared/registry.py)."""
 
 
-def detector_layout(flow: str, replicas: int, workers: int = 0) -> tuple[int, int]:
+def detector_layout(flow: Literal["live", "lossless"], replicas: int, workers: int = 0) -> tuple[int, int]:
     """(workers, threads) per detector beside the rest of the pipeline: the detector's own
     layout rule (services/detector/layout.py, measured in bench/pipeline.py); ``workers``
     fixed by ``up --workers``, the threads follow from it."""
@@ -177,9 +174,7 @@ def available(service: str) -> bool:
 
 
 def plan(
-    s: UpSettings,
-    state_dir: str = "",
-    settings_file: str = "",
+    s: UpSettings, state_dir: str = "", settings_file: str = "", stop: StopFlag | None = None
 ) -> tuple[list[Child], int, dict[str, int]]:
     """The children of this run, each with its settings checked and encoded, after every check
     (all problems in one UsageError, before anything starts). The checks run in a child
@@ -189,7 +184,8 @@ def plan(
     unknown = set(s.services) - set(MODULES)
     if unknown:
         problems.append(f"unknown service {min(unknown)!r} (choose from {', '.join(MODULES)})")
-    cams = _cameras(s, settings_file, problems) if "camera" in wanted else []
+    endpoint = problems.check(check_endpoint, s.ros2) if s.ros2 else None
+    cams = _cameras(s, settings_file, endpoint, problems) if "camera" in wanted else []
     if s.motion and s.flow == "lossless":
         problems.append("--motion gates live detection; a lossless run infers every frame")
     by_id = {c.camera_id: c for c in cams}
@@ -199,21 +195,20 @@ def plan(
     if settings_file:
         problems.extend(problems.check(check_file, settings_file) or [])
     specs = [ChildSpec(_service_of(c), c.argv[4:], c.env) for c in children]
-    handed = run_checks(s, tuple(MODULES), specs, [c.source for c in cams], problems)
+    handed = run_checks(s, tuple(MODULES), specs, [c.source for c in cams], problems, stop.is_set if stop else None)
     problems.raise_all()
     for child, settings in zip(children, handed):
         child.settings = settings
     return children, ports["up"], ports
 
 
-def _cameras(s: UpSettings, settings_file: str, problems: Problems) -> list[CameraPlan]:
+def _cameras(s: UpSettings, settings_file: str, ros2_endpoint: str | None, problems: Problems) -> list[CameraPlan]:
     cams = cameras(s, settings_file, problems)
-    if s.ros2:  # the bridge and a ros2: camera source both reach the robot there (docs/ros2.md)
-        endpoint = problems.check(check_endpoint, s.ros2)
-        if endpoint and any(c.source.startswith("ros2:") for c in cams):
-            from services.sources.ros2_topic import with_endpoint  # numpy: only for a ros2: source
+    # The bridge and a ros2: camera source both reach the robot there (docs/ros2.md).
+    if ros2_endpoint and any(c.source.startswith("ros2:") for c in cams):
+        from services.sources.ros2_topic import with_endpoint  # numpy: only for a ros2: source
 
-            cams = [msgspec.structs.replace(c, source=with_endpoint(c.source, endpoint)) for c in cams]
+        cams = [msgspec.structs.replace(c, source=with_endpoint(c.source, ros2_endpoint)) for c in cams]
     return cams
 
 
@@ -334,29 +329,8 @@ def up_settings(args) -> UpSettings:
     return msgspec.structs.replace(s, flow=s.flow if named or s.flow != "live" else s.mode, mode=None)
 
 
-class StopFlag:
-    """Set by SIGINT/SIGTERM. The handler only sets a flag: taking a lock in a signal handler
-    (``threading.Event.set``) deadlocks when a second signal lands inside the first."""
-
-    def __init__(self):
-        self.signum = 0
-        signal.signal(signal.SIGTERM, self._on_signal)
-        signal.signal(signal.SIGINT, self._on_signal)
-
-    def _on_signal(self, signum, _frame) -> None:
-        self.signum = self.signum or signum
-
-    def is_set(self) -> bool:
-        return bool(self.signum)
-
-    def wait(self, timeout_s: float) -> bool:
-        """Sleep (a signal cuts it short); True once stopping."""
-        if not self.signum:
-            time.sleep(timeout_s)
-        return bool(self.signum)
-
-
 def main(args) -> int:
+    stop = StopFlag()  # first: a signal during the checks stops them too
     settings_file = getattr(args, "settings", None) or os.environ.get(ENV_PREFIX + "SETTINGS", "")
     s = up_settings(args)
     try:
@@ -367,92 +341,31 @@ def main(args) -> int:
     # that either one restarted after a crash carries on instead of starting again.
     state_dir = tempfile.mkdtemp(prefix="visionmesh-up-") if s.flow == "lossless" else ""
     try:
-        return _run(s, keys, state_dir, settings_file)
+        return _run(s, keys, state_dir, settings_file, stop)
+    except Interrupted:
+        return 0
     finally:
         if state_dir:
             shutil.rmtree(state_dir, ignore_errors=True)
 
 
-def _run(s: UpSettings, keys: Keys, state_dir: str, settings_file: str) -> int:
+def _run(s: UpSettings, keys: Keys, state_dir: str, settings_file: str, stop: StopFlag) -> int:
     summary_path = s.summary_json or (str(Path(state_dir) / "summary.json") if state_dir else "")
     s = msgspec.structs.replace(s, summary_json=summary_path)
     s = _free_http(s)
-    children, up_port, ports = plan(s, state_dir, settings_file)
-    camera_ids = [c.name for c in children if _service_of(c) == "camera"]
+    children, up_port, ports = plan(s, state_dir, settings_file, stop)
     sup = Supervisor(children, stuck_after_s=s.watchdog_s, startup_grace_s=s.startup_grace_s)
-    stop = StopFlag()
-    waiting: dict[str, str] = {}
     # The launcher's own session is the door for outside tools: a peer that connects to it
     # learns the children's loopback endpoints by gossip and talks to them directly.
     listen = [f"tcp/127.0.0.1:{up_port}"] + ([s.listen] if s.listen and endpoint_is_free(s.listen) else [])
     conf = closed_config(listen=listen, connect=[f"tcp/127.0.0.1:{p}" for n, p in ports.items() if n != "up"])
-    code = 0
     print(f"visionmesh up: connect your tools with -e {listen[-1]}", flush=True)
+    display = None if s.quiet else StatusDisplay()
     with zenoh.open(conf) as session:
-
-        def on_status(sample):
-            try:
-                st = m.decode(sample.payload.to_bytes(), m.Status, str(sample.encoding))
-            except m.DecodeError:
-                return
-            sup.heartbeat(st.instance, st.counters.get("work_done"), st.gauges.get("work_waiting", 0.0))
-            if st.service == "camera":
-                waiting[st.instance] = st.info.get("waiting", "")
-
-        status_sub = session.declare_subscriber(keys.status("*", "*"), on_status)
-        # Consumers first, camera last: the monitor counts every frame from the first one.
-        consumers = [name for name in sup.children if name not in camera_ids]
-        sup.start(consumers)
-        failed = _wait_ready(session, keys, sup, consumers, stop, timeout_s=60)
-        if failed:
-            # A bad flag or model: the child said why in one line; stop here, as it would.
-            sup.stop_all(timeout_s=4.0)
-            status_sub.undeclare()
-            return 2
-        sup.start(camera_ids)
+        run = Run(session, keys, sup, stop, display, lambda camera_ids: _verdict(s, summary_path, camera_ids))
         if s.http and "monitor" in sup.children:
             print(f"visionmesh up: live page at http://{s.http}/", flush=True)
-        last_line = 0.0
-        camera_done_at = None
-        cameras_done: set[str] = set()
-        try:
-            while not stop.wait(0.1):
-                finished = sup.poll()
-                if any(c.exit_code == 2 for c in finished):
-                    code = 2  # the child said why, in one line
-                    break
-                failed = [c for c in finished if c.gave_up or c.exit_code == 3]
-                if failed:
-                    print(
-                        f"visionmesh up: {', '.join(c.name for c in failed)} failed for good; stopping", file=sys.stderr
-                    )
-                    code = 1
-                    break
-                cameras_done |= {c.name for c in finished if c.name in camera_ids}
-                if camera_done_at is None and camera_ids and cameras_done >= set(camera_ids):
-                    camera_done_at = time.monotonic()  # a finite run's every camera has ended
-                monitor = sup.children.get("monitor")
-                if camera_done_at is not None:
-                    # A finite run ends with the monitor's summary, or soon after the camera.
-                    if monitor is None and time.monotonic() - camera_done_at > 3:
-                        break
-                    if monitor is not None and monitor.proc is None and monitor.exit_code is not None:
-                        code = monitor.exit_code or _verdict(s, summary_path, camera_ids)
-                        break
-                    if time.monotonic() - camera_done_at > 120:
-                        print("visionmesh up: the monitor gave no summary within 120 s", file=sys.stderr)
-                        code = 1
-                        break
-                if not s.quiet and time.monotonic() - last_line >= 1.0:
-                    last_line = time.monotonic()
-                    line = status_line(_query_monitor(session, keys))
-                    busy = [w for w in waiting.values() if w]
-                    print(f"waiting for {busy[0]}... {line}" if busy else line, flush=True)
-        finally:
-            status_sub.undeclare()
-            detectors = [c for c in sup.children if c.startswith("detector-")]
-            sup.stop_all(timeout_s=4.5, stages=[[*camera_ids, *detectors], ["tracker"]])
-    return code
+        return run.run()
 
 
 def _free_http(s: UpSettings) -> UpSettings:
@@ -463,33 +376,3 @@ def _free_http(s: UpSettings) -> UpSettings:
     moved = f"{host}:{free_port()}"
     print(f"visionmesh up: {s.http} is taken; the live page uses {moved} instead", file=sys.stderr)
     return msgspec.structs.replace(s, http=moved)
-
-
-def _wait_ready(
-    session, keys: Keys, sup: Supervisor, instances: list[str], stop: StopFlag, timeout_s: float
-) -> list[str]:
-    """Wait for the liveliness tokens of ``instances``; returns those that exited with code 2."""
-    deadline = time.monotonic() + timeout_s
-    pending = set(instances)
-    while pending and not stop.is_set() and time.monotonic() < deadline:
-        failed = [n for n in instances if (p := sup.children[n].proc) is not None and p.poll() == 2]
-        if failed:
-            return failed
-        for reply in session.liveliness().get(keys.liveliness("*", "*"), timeout=0.5):
-            if reply.ok:
-                pending.discard(keys.parse_service(reply.ok.key_expr)[1])
-        if pending:
-            time.sleep(0.1)
-    if pending and not stop.is_set():
-        print(f"visionmesh up: not ready after {timeout_s:.0f} s: {', '.join(sorted(pending))}", file=sys.stderr)
-    return []
-
-
-def _query_monitor(session, keys: Keys) -> dict:
-    try:
-        for reply in session.get(keys.monitor_stats(), timeout=0.5):
-            if reply.ok:
-                return json.loads(reply.ok.payload.to_string())
-    except Exception:
-        pass
-    return {}

@@ -18,11 +18,14 @@ import importlib
 import os
 import subprocess
 import sys
+import time
+from collections.abc import Callable
 
 import msgspec
 
 from services.up.checks import check_up
 from shared import assets, registry
+from shared.procs import spawn
 from shared.settings import UsageError, add_flags, hand_over, load, new_parser
 
 LIVE_SOURCES = ("rtsp://", "rtsps://", "rtmp://", "http://", "https://", "udp://", "tcp://", "srt://", "ros2:")
@@ -136,34 +139,66 @@ PREFLIGHT_TIMEOUT_S = 300.0
 """A model load on a loaded machine can take a while; a hung check must still end."""
 
 
-def run_checks(s, known_services, children: list[ChildSpec], sources: list[str], problems: Problems) -> list[str]:
-    """:func:`check_all` in a child process; its problems are added to ``problems``."""
+class Interrupted(Exception):
+    """A signal came while the checks ran: they were stopped, nothing was started."""
+
+
+def run_checks(
+    s,
+    known_services,
+    children: list[ChildSpec],
+    sources: list[str],
+    problems: Problems,
+    stopped: Callable[[], bool] | None = None,
+) -> list[str]:
+    """:func:`check_all` in a child process; its problems are added to ``problems``. The child
+    is killed, and Interrupted raised, as soon as ``stopped()`` (a signal to ``up``)."""
     request = Request(msgspec.Raw(msgspec.json.encode(s)), list(known_services), children, sources)
+    proc = spawn(
+        [sys.executable, "-m", "services.up.preflight"],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
     try:
-        done = subprocess.run(
-            [sys.executable, "-m", "services.up.preflight"],
-            input=msgspec.json.encode(request),
-            capture_output=True,
-            timeout=PREFLIGHT_TIMEOUT_S,
-            check=False,
-        )
+        out, err = _communicate(proc, msgspec.json.encode(request), stopped or (lambda: False))
     except subprocess.TimeoutExpired:
         problems.append(f"the pre-flight checks took longer than {PREFLIGHT_TIMEOUT_S:.0f} s")
         return [""] * len(children)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
     try:
-        answer = msgspec.json.decode(done.stdout, type=Answer)
+        answer = msgspec.json.decode(out, type=Answer)
     except msgspec.DecodeError:
-        tail = done.stderr.decode(errors="replace").strip().splitlines()[-1:] or [f"exit {done.returncode}"]
+        tail = err.decode(errors="replace").strip().splitlines()[-1:] or [f"exit {proc.returncode}"]
         problems.append(f"the pre-flight checks failed: {tail[0]}")
         return [""] * len(children)
     problems.extend(answer.problems)
     return answer.settings
 
 
+def _communicate(proc: subprocess.Popen, request: bytes, stopped: Callable[[], bool]) -> tuple[bytes, bytes]:
+    deadline = time.monotonic() + PREFLIGHT_TIMEOUT_S
+    given: bytes | None = request
+    while True:
+        if stopped():
+            raise Interrupted
+        try:
+            return proc.communicate(given, timeout=0.1)
+        except subprocess.TimeoutExpired:
+            given = None  # sent once; communicate() carries on with the rest
+            if time.monotonic() > deadline:
+                raise
+
+
 def main() -> int:
     """The pre-flight child: a Request on stdin, an Answer on stdout."""
     from services.up.launcher import UpSettings
+    from shared.zsession import init_logging
 
+    init_logging()
     answer_to = os.fdopen(os.dup(1), "wb")
     os.dup2(2, 1)  # whatever a service prints on import goes to stderr, not into the answer
     request = msgspec.json.decode(sys.stdin.buffer.read(), type=Request)

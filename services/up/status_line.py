@@ -17,3 +17,20 @@ def status_line(stats: dict) -> str:
             f" | unique this run {unique}" + (f" (since start {since})" if since and since != unique else "")
         )
     return "  ".join(parts) or "waiting for the monitor..."
+
+
+class StatusDisplay:
+    """Where the status line goes: one line a second on stdout."""
+
+    def __init__(self, out=None):
+        import sys
+
+        self.out = out or sys.stdout
+
+    def show(self, stats: dict, waiting: dict[str, str], starting: dict[str, str]) -> None:
+        line = status_line(stats)
+        busy = [w for w in waiting.values() if w]
+        print(f"waiting for {busy[0]}... {line}" if busy else line, file=self.out, flush=True)
+
+    def close(self) -> None:
+        pass
