@@ -78,8 +78,9 @@ class _Object:
     cameras: list[str] = field(default_factory=list)
     announced: bool = False  # its 'new' went out
     counted: bool = False  # counted in unique_counts since the last reset()
-    owed_ends: list[tuple[int, tuple[str, ...]]] = field(default_factory=list)
-    """Announced ids merged into this object, with their cameras: each still owes an ``end``."""
+    owed_ends: tuple[tuple[int, tuple[str, ...]], ...] = ()
+    """Announced ids merged into this object, with their cameras: each still owes an ``end``
+    (a tuple, replaced: an object restored from an older checkpoint has the class's empty one)."""
 
 
 @dataclass(frozen=True)
@@ -185,7 +186,7 @@ class CameraFusion:
                 self._ended[(obj.owner, obj.class_id)] += 1
             return FusedEvent("end", obj.object_id, tuple(obj.cameras))
         if obj.owed_ends:
-            gone_id, cameras = obj.owed_ends.pop(0)
+            (gone_id, cameras), obj.owed_ends = obj.owed_ends[0], obj.owed_ends[1:]
             return FusedEvent("end", gone_id, cameras)
         return FusedEvent("update", obj.object_id, tuple(obj.cameras))
 
@@ -248,9 +249,8 @@ class CameraFusion:
         """One object from two that turned out to be the same. The announced one lives on (its
         ``new`` named its id), the older of two; an announced id merged away owes its ``end``."""
         keep, gone = (a, b) if (not a.announced, a.object_id) < (not b.announced, b.object_id) else (b, a)
-        if gone.announced:
-            keep.owed_ends.append((gone.object_id, tuple(gone.cameras)))
-        keep.owed_ends += gone.owed_ends
+        owed = ((gone.object_id, tuple(gone.cameras)),) if gone.announced else ()
+        keep.owed_ends = keep.owed_ends + owed + gone.owed_ends
         for key, member in gone.members.items():
             self._join(keep, key, member)
         for cam in gone.cameras:
