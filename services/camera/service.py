@@ -17,6 +17,7 @@ from msgspec import Meta
 from services.camera.lossless import EXIT_NO_CONSUMER, LosslessSender, ResumeState
 from services.camera.rgbd_publish import RGBDPublisher, parse_camera_info, parse_extrinsics
 from services.camera.snapshots import Snapshots
+from services.sources.media_time import MediaTime
 from services.sources.rejects import Rejected
 from services.sources.rgbd import intrinsics_from
 from services.sources.ros2_cdr import MAX_SIDE, checked_intrinsics
@@ -32,6 +33,7 @@ from services.sources.source import (
 from shared import assets, keys
 from shared import messages as m
 from shared.checks import check_fps, check_writable_file
+from shared.clock import HostClock, host_clock
 from shared.frames import MAX_PIXELS
 from shared.rates import RateWindow
 from shared.service import Service, serve
@@ -187,19 +189,21 @@ def source_spec(s: CameraSettings) -> str:
 
 
 class Camera:
-    def __init__(self, session: zenoh.Session, s: CameraSettings, source):
+    def __init__(self, session: zenoh.Session, s: CameraSettings, source, clock: HostClock | None = None):
         self.s = s
         self.source = source
         self.svc = Service(session, "camera", msgspec.structs.replace(s, instance=s.instance or s.camera_id))
         self.lossless = s.flow == "lossless"
         if hasattr(source, "realtime"):  # a recording paces itself by its stamps, in live flow only
             source.realtime = not self.lossless
-        self.recorded = source.info.frame_count is not None or source.info.kind == "synthetic"
-        """Files, folders and recordings carry media time; cameras and streams the wall clock."""
+        self.clock = clock or host_clock()
+        self.media = MediaTime(source, self.clock)
+        """Each frame's time: the source's own where it has one, else the host clock (docs/time.md)."""
+        self._read_monotonic_ns = time.monotonic_ns()
         self.resume = ResumeState(s.state_dir if self.lossless else "", s.camera_id, s.source)
         saved = self.resume.load()
         self.stream = saved["stream"] if saved else secrets.token_hex(4)
-        self.run_start_ns = saved["run_start_ns"] if saved else time.time_ns()
+        self.run_start_ns = saved["run_start_ns"] if saved else self.clock.now_ns()
         self.seq = saved["retired_below"] if saved else 0
         self.read_index = 0
         self.made = self.seq
@@ -243,6 +247,7 @@ class Camera:
                 if s.end_frame >= 0 and self.read_index >= s.end_frame:
                     raise EndOfStream
                 img = src.read()
+                self._read_monotonic_ns = time.monotonic_ns()  # when it came: a live image's time
                 self.read_index += 1
                 self._mirror_side_rejects()
                 return img
@@ -301,19 +306,17 @@ class Camera:
         self.run_over = False
         self.svc.counters["loops"] += 1
         self.stream = secrets.token_hex(4)
-        self.run_start_ns = time.time_ns()
+        self.run_start_ns = self.clock.now_ns()
         self.seq = 0
         self.svc.info["stream"] = self.stream
 
-    def _stamp(self, read_ns: int) -> int:
-        """Capture time: the recorded stamp or media time for recorded sources, else the wall clock."""
-        recorded = getattr(self.source, "stamp_ns", None)
-        if recorded:
-            return int(recorded)
-        if not self.recorded:
-            return read_ns
-        index = self.read_index - 1 - self.s.start_frame
-        return self.run_start_ns + round(index * 1e9 / self.source.info.fps)
+    def _stamp(self) -> int:
+        """The media time of the image read last; its skew from the host clock goes in Status."""
+        stamp = self.media.stamp(self.read_index - 1 - self.s.start_frame, self._read_monotonic_ns, self.run_start_ns)
+        self.svc.gauges["clock_skew_ms"] = stamp.skew_ms
+        self.svc.info["clock"] = stamp.clock
+        self.svc.info["clock_mapping"] = f"realtime = monotonic + {self.clock.offset_ns} ns"
+        return stamp.stamp_ns
 
     def make_frame(self, img: np.ndarray) -> m.Frame:
         read_ns = time.time_ns()
@@ -328,7 +331,7 @@ class Camera:
         frame = m.Frame(
             camera_id=self.s.camera_id,
             seq=self.seq,
-            stamp_ns=self._stamp(read_ns),
+            stamp_ns=self._stamp(),
             width=w,
             height=h,
             encoding=enc,

@@ -151,6 +151,8 @@ class RecordingSource(Source):
         self.realtime = True
         self.stamp_ns: int | None = None
         """The recorded capture time of the frame the last ``read()`` returned (ns)."""
+        self.clock = "source: recorded frame stamps"
+        """Which recorded time ``stamp_ns`` is (docs/time.md)."""
         self.position = 0
         self._entries = None
         self._anchor: tuple[float, int] | None = None
@@ -233,9 +235,11 @@ class RecordingSource(Source):
 
         if not self.exact:
             img, stamp = ros2_cdr.image(entry.data, entry.schema, edge="mcap")
+            self.clock = "source: recorded header stamps" if stamp else "source: recorded log times"
             return img, stamp or entry.log_time, ""
         try:
             frame = m.decode(entry.data, m.Frame)
+            self.clock = "source: recorded frame stamps"
             return frame_image(frame), frame.stamp_ns, frame.stream
         except FrameTooLarge as exc:
             raise Rejected("mcap", "too_large", f"{self.topic} message {self.position}: {exc}") from None

@@ -18,7 +18,7 @@ file (``load_scene``), e.g. person crops seen by two cameras.
 from __future__ import annotations
 
 import json
-import time
+from decimal import Decimal
 from pathlib import Path
 
 import cv2
@@ -26,6 +26,7 @@ import numpy as np
 
 from services.sources.source import EndOfStream, Source, SourceError, SourceInfo
 from services.sources.synthetic_rgbd import Figure, Scene, drawn_figure
+from shared.clock import HOST_CLOCK, host_clock
 from shared.depth_pairing import DepthPairer
 from shared.geometry import Intrinsics, StaticTransform
 from shared.settings import UsageError
@@ -49,21 +50,58 @@ def is_tum_folder(path: Path) -> bool:
         return False
 
 
+def stamp_of(seconds: str) -> int:
+    """ns since the epoch of a TUM timestamp (``1305031102.175304``), exactly (no float
+    rounding: a double holds 16 digits, a TUM stamp in ns 19); ValueError if it is none."""
+    try:
+        ns = Decimal(seconds.strip()).scaleb(9)
+        if not ns.is_finite() or ns < 0:
+            raise ValueError
+        return int(ns.to_integral_value())
+    except (ArithmeticError, ValueError):
+        raise ValueError(f"not a timestamp: {seconds[:40]!r}") from None
+
+
 def _stamped(folder: Path, suffixes=(".png",)) -> list[tuple[int, Path]]:
-    """(stamp in ns, path) of the images named by their timestamp in seconds, in time order."""
+    """(stamp in ns, path) of the images of ``folder``, in time order: from ``<folder>.txt`` when
+    there is one (TUM's ``rgb.txt``/``depth.txt``: ``timestamp filename`` lines, ``#`` comments),
+    else (or when it lists nothing) from the file names (the timestamp in seconds)."""
+    listing = folder.with_name(folder.name + ".txt")
+    listed = _listed(listing) if listing.is_file() else []
+    if listed:
+        return sorted(listed)
     out = []
     for p in folder.iterdir():
         if p.suffix.lower() not in suffixes:
             continue
         try:
-            out.append((round(float(p.stem) * 1e9), p))
+            out.append((stamp_of(p.stem), p))
         except ValueError:
             continue
     return sorted(out)
 
 
+def _listed(listing: Path) -> list[tuple[int, Path]]:
+    out = []
+    for number, line in enumerate(listing.read_text(errors="replace").splitlines(), 1):
+        fields = line.split()
+        if not fields or fields[0].startswith("#"):
+            continue
+        try:
+            if len(fields) < 2:
+                raise ValueError("expected 'timestamp filename'")
+            out.append((stamp_of(fields[0]), listing.parent / fields[1]))
+        except ValueError as exc:
+            raise UsageError(f"{listing}:{number}: {exc}") from None
+    return out
+
+
 class TumSource(RGBDSource):
-    """A TUM RGB-D folder: ``rgb/`` and ``depth/`` PNGs named by timestamp."""
+    """A TUM RGB-D folder: ``rgb/`` and ``depth/`` PNGs named by timestamp (or listed with
+    their timestamps in ``rgb.txt`` and ``depth.txt``). Each image's ``stamp_ns`` is its own
+    timestamp: folders recorded together replay on one clock, whenever each camera starts."""
+
+    clock = "source: tum timestamps"
 
     def __init__(self, folder: Path, fps: float | None = None):
         meta_path = folder / "camera_info.json"
@@ -89,6 +127,7 @@ class TumSource(RGBDSource):
             fps = fps or ((len(self.rgb) - 1) / span if span > 0 else 30.0)
         self.info = SourceInfo("folder", fps or 30.0, len(self.rgb))
         self.position = 0
+        self.stamp_ns: int | None = None
 
     def seek(self, frame: int) -> None:
         self.position = frame
@@ -98,6 +137,7 @@ class TumSource(RGBDSource):
             raise EndOfStream
         i = self.position
         self.position += 1
+        self.stamp_ns = self.rgb[i][0]
         img = cv2.imread(str(self.rgb[i][1]), cv2.IMREAD_COLOR)
         if img is None:
             raise SourceError(f"cannot decode image {self.rgb[i][1]}")
@@ -117,8 +157,11 @@ class TumSource(RGBDSource):
 
 class SyntheticRGBDSource(RGBDSource):
     """A rendered scene: its ground truth is ``scene`` (see synthetic_rgbd.py). Scene time is the
-    wall clock, and so is each image's stamp (``stamp_ns``): cameras that render the same scene
-    from different poses see the figures where they are at the same moment."""
+    host clock (shared/clock.py), and so is each image's stamp (``stamp_ns``): cameras that
+    render the same scene from different poses see the figures where they are at the same
+    moment, on one mapping for every camera of the host."""
+
+    clock = HOST_CLOCK
 
     def __init__(self, scene: Scene, fps: float = 10.0, frames: int | None = None):
         self.scene = scene
@@ -136,7 +179,7 @@ class SyntheticRGBDSource(RGBDSource):
     def read(self) -> np.ndarray:
         if self.info.frame_count is not None and self.index >= self.info.frame_count:
             raise EndOfStream
-        self.stamp_ns = time.time_ns()
+        self.stamp_ns = host_clock().now_ns()
         img, self.depth, self.truth = self.scene.render(self.stamp_ns / 1e9, self.index)
         self.index += 1
         return img

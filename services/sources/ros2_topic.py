@@ -126,6 +126,8 @@ def with_endpoint(spec: str, endpoint: str) -> str:
 
 
 class Ros2Source(Source):
+    clock = "source: ros2 header stamps"
+
     def __init__(self, spec: str):
         self.spec = parse_spec(spec)
         self.info = SourceInfo("ros2", 30.0, None)

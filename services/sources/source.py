@@ -9,6 +9,7 @@ service can count them, reconnect, or report them.
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import re
 import time
@@ -120,6 +121,10 @@ class VideoSource(Source):
         count = int(self.cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0) if self.cap is not None else 0
         self.info = SourceInfo(kind, fps if 0 < fps < 1000 else 30.0, count if kind == "file" and count > 0 else None)
         self.position = 0
+        self.offset_ns: int | None = None
+        """A file's stream timestamp of the image read last, from its start (CAP_PROP_POS_MSEC);
+        None for streams and webcams, whose OpenCV timestamps are not a clock we can map."""
+        self._timestamps = kind == "file"
 
     def _open(self) -> cv2.VideoCapture:
         # FFmpeg's own complaints ("moov atom not found") would precede our one-line errors on
@@ -148,6 +153,19 @@ class VideoSource(Source):
         if not self.cap.set(cv2.CAP_PROP_POS_FRAMES, frame) and frame == 0:
             self.reopen()
         self.position = frame
+        self.offset_ns = None
+
+    def _timestamp(self) -> int | None:
+        """The image's own timestamp, while the file's timestamps rise (some containers have
+        none: 0 for every frame; then index / fps for the rest of the file)."""
+        if not self._timestamps or self.cap is None:
+            return None
+        ms = self.cap.get(cv2.CAP_PROP_POS_MSEC)
+        ns = round(ms * 1e6) if math.isfinite(ms) and ms >= 0 else -1
+        if ns < 0 or (self.offset_ns is not None and ns <= self.offset_ns):
+            self._timestamps = False
+            return None
+        return ns
 
     def read(self) -> np.ndarray:
         if self.cap is None:
@@ -163,6 +181,7 @@ class VideoSource(Source):
                 )
             raise SourceError(f"{self.kind} {self.shown}: read failed")
         self.position += 1
+        self.offset_ns = self._timestamp()
         return img
 
     def close(self) -> None:
