@@ -152,12 +152,16 @@ class MediaTimeOrder:
     older one; otherwise once the oldest held item waited ``max_wait_s``, or more than
     ``max_count`` are held (the wait is bounded: a silent camera delays the others at most
     that long). An item older than one already released is counted ``late`` and released at
-    once, never dropped.
+    once, never dropped. Cameras not yet heard from cannot be waited for unless named in
+    ``expect``; ``start_wait_s`` holds everything (bounded by ``max_count``) that long after the
+    first item, so that cameras started up to that much later are still fused in order.
     """
 
     max_wait_s: float = 1.0
     max_count: int = 1024
+    start_wait_s: float = 0.0
     stats: MediaOrderStats = field(default_factory=MediaOrderStats)
+    _first_push: float | None = None
     _held: dict[str, deque[tuple[int, float, object]]] = field(default_factory=dict)
     _ended: set[str] = field(default_factory=set)
     _released_ns: int | None = None
@@ -171,6 +175,8 @@ class MediaTimeOrder:
         """Hold ``item`` (of ``camera_id``, media time ``stamp_ns``); returns the items now
         ready, in media-time order."""
         self._ended.discard(camera_id)
+        if self._first_push is None:
+            self._first_push = now
         if self._released_ns is not None and stamp_ns < self._released_ns:
             self.stats.late += 1
             return [item, *self.pop_ready(now)]
@@ -191,6 +197,9 @@ class MediaTimeOrder:
     def pop_ready(self, now: float) -> list:
         """The items now ready, in (stamp, camera) order."""
         ready: list = []
+        starting = self._first_push is not None and now - self._first_push < self.start_wait_s
+        if starting and self.pending() <= self.max_count:
+            return ready
         while True:
             heads = [(q[0][0], cam) for cam, q in self._held.items() if q]
             if not heads:
@@ -237,9 +246,9 @@ class FusionOrder:
     may be acknowledged or checkpointed as applied only below ``applied_below``.
     """
 
-    def __init__(self, apply, max_wait_s: float = 1.0, max_count: int = 1024):
+    def __init__(self, apply, max_wait_s: float = 1.0, max_count: int = 1024, start_wait_s: float = 0.0):
         self.apply = apply
-        self.order = MediaTimeOrder(max_wait_s, max_count)
+        self.order = MediaTimeOrder(max_wait_s, max_count, start_wait_s)
 
     def _run(self, ready: list) -> int:
         for msg in ready:

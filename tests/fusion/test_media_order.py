@@ -59,6 +59,15 @@ def test_a_full_buffer_releases_and_flush_keeps_the_order():
     assert order.forget("camC") == []
 
 
+def test_a_camera_started_later_is_waited_for_at_the_start():
+    order = MediaTimeOrder(max_wait_s=1.0, start_wait_s=3.0)
+    assert order.push("camB", 100, "b100", now=0.0) == []
+    assert order.pop_ready(now=2.0) == []  # camA is not known yet, but the run has just begun
+    assert order.push("camA", 50, "a50", now=2.5) == [] and order.push("camA", 150, "a150", now=2.6) == []
+    assert order.pop_ready(now=3.1) == ["a50", "b100"]  # camA came in time: fused in media order
+    assert order.pop_ready(now=3.7) == ["a150"]  # then camB is silent past max_wait_s
+
+
 def test_fusion_order_tells_what_is_applied():
     applied = []
     order = FusionOrder(lambda msg: applied.append(msg.seq), max_wait_s=5.0)
