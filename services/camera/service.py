@@ -127,6 +127,8 @@ class CameraSettings(CommonSettings, kw_only=True, forbid_unknown_fields=True):
     base_frame: Annotated[str, Meta(description="the frame --extrinsics map into")] = "base_link"
 
 
+HEADER_ENCODING = f"application/msgpack;{m.SCHEMA_PREFIX}FrameHeader/1"
+"""What ``<prefix>/<camera>/header`` carries: a FrameHeader alone (it said Frame, #29)."""
 MAX_WAIT_S = 86_400.0
 """The longest any of the camera's waits and timeouts may be set to (a day)."""
 
@@ -213,7 +215,15 @@ class Camera:
         self._backoff = backoff_delays(0.5, s.reconnect_max_s)
         self.size = resize_of(s.resize)
         k = self.svc.keys
-        self.header_pub = self.svc.publisher(k.header(s.camera_id), m.Frame, express=True)
+        # Live-flow semantics as Service.publisher gives them (express, drop rather than queue),
+        # with the FrameHeader's own encoding: it is no Message, so not declared through it.
+        self.header_pub = session.declare_publisher(
+            k.header(s.camera_id),
+            encoding=zenoh.Encoding(HEADER_ENCODING),
+            express=True,
+            reliability=zenoh.Reliability.RELIABLE,
+            congestion_control=zenoh.CongestionControl.DROP,
+        )
         self.svc.info.update(camera_id=s.camera_id, source=redact(s.source), flow=s.flow, stream=self.stream)
         if source.info.frame_count is not None:
             source.seek(s.start_frame + self.seq)
