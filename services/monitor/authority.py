@@ -59,6 +59,11 @@ class AuthorityCounts:
         """A Detections the motion gate skipped (not looked at, not detected)."""
         self.skipped[camera_id] = self.skipped.get(camera_id, 0) + 1
 
+    @property
+    def evicted(self) -> int:
+        """Cameras' counts evicted from the bounded maps (more cameras named than ``cap``)."""
+        return self.camera_frames.evicted + self.tracker_counts.evicted + self.skipped.evicted
+
     def forget(self, camera_id: str) -> None:
         """An evicted camera's counts go with it."""
         for per_camera in (self.camera_frames, self.tracker_counts, self.skipped):

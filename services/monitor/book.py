@@ -55,7 +55,7 @@ class CameraBook:
             "labels_capped": self.labels.capped,
         }
 
-    def __contains__(self, camera_id: str) -> bool:
+    def __contains__(self, camera_id: object) -> bool:
         return camera_id in self.stats
 
     def __len__(self) -> int:

@@ -19,6 +19,7 @@ import logging.handlers
 import time
 from pathlib import Path
 
+from services.monitor.limits import BoundedMap
 from shared import messages as m
 
 
@@ -34,6 +35,7 @@ class EventsLog:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.last_id: dict[str, int] = {}
+        self.evicted = 0  # tracker runs forgotten (MAX_RUNS)
         for f in sorted(self.path.parent.glob(self.path.name + "*")):
             self._read_back(f)
         # The stdlib's rotating handler does the rotation; we only give it lines.
@@ -58,6 +60,7 @@ class EventsLog:
         self.last_id[tracker] = max(self.last_id.pop(tracker, -1), event_id)  # now the newest
         if len(self.last_id) > self.MAX_RUNS:  # invented tracker runs must not grow it for ever
             del self.last_id[next(iter(self.last_id))]
+            self.evicted += 1
 
     def write(self, event: m.TrackEvent, recording: dict | None = None) -> bool:
         """Append ``event`` unless it is already in the log; True if written. ``recording``: where
@@ -89,9 +92,12 @@ class RecordingPointer:
 
     STALE_S = 3.0
     """A recorder not heard from for this long is taken to have stopped."""
+    MAX_RECORDERS = 64
+    """Recorders followed at once; the least recently heard one goes first (``recorders.evicted``)."""
 
     def __init__(self):
-        self.recorders: dict[str, tuple[str, int, float]] = {}  # instance -> file, start, seen
+        # instance -> file, start, seen
+        self.recorders: BoundedMap[str, tuple[str, int, float]] = BoundedMap(self.MAX_RECORDERS)
 
     def on_status(self, status: m.Status) -> None:
         """Follow a recorder's Status: where its output starts while it is ready, forgotten once

@@ -115,8 +115,10 @@ class Ingest:
         self.services.on_status(status)
         self.recordings.on_status(status)
         self.authority.on_status(status)
-        self.metrics.decode_errors.labels(status.service, status.instance).set(status.counters.get("decode_errors", 0))
-        self.metrics.service_status(status)  # skipped frames per camera, CPU and RSS
+        if (status.service, status.instance) in self.services.by_key:  # series only for those kept
+            errors = status.counters.get("decode_errors", 0)
+            self.metrics.decode_errors.labels(status.service, status.instance).set(errors)
+            self.metrics.service_status(status, self.cameras)  # skipped frames per camera, CPU and RSS
         if status.service == "camera" and status.state == "end_of_stream":
             camera_id = status.info.get("camera_id", status.instance)
             cam = self._camera(camera_id)

@@ -7,8 +7,10 @@ No ``_created`` series (prometheus_client's own default would add one per counte
 
 from __future__ import annotations
 
+import contextlib
 import os
 import socket
+from collections.abc import Container
 from importlib.metadata import PackageNotFoundError, version
 
 from prometheus_client import (
@@ -23,7 +25,7 @@ from prometheus_client import (
 from prometheus_client.core import CounterMetricFamily
 from prometheus_client.registry import Collector
 
-from services.monitor.detector_counts import detector_counts, skipped
+from services.monitor.detector_counts import ALL_CAMERAS, detector_counts, skipped
 
 LATENCY_BUCKETS = (0.005, 0.01, 0.02, 0.03, 0.05, 0.075, 0.1, 0.15, 0.2, 0.3, 0.5, 1.0, 2.0, 5.0)
 
@@ -49,10 +51,11 @@ class CopiedCounter(Collector):
         """The series with these label values, to ``.set(total)``."""
         return _Setter(self.values, tuple(values))
 
-    def remove_where(self, label: str, value: str) -> None:
-        """Drop every series whose ``label`` is ``value`` (a forgotten camera)."""
-        i = self.labelnames.index(label)
-        for key in [k for k in self.values if k[i] == value]:
+    def remove_where(self, label: str, value: str, **also: str) -> None:
+        """Drop every series whose ``label`` is ``value`` (a forgotten camera), and whose other
+        labels are as ``also`` says."""
+        wanted = {self.labelnames.index(label): value} | {self.labelnames.index(k): v for k, v in also.items()}
+        for key in [k for k in self.values if all(k[i] == v for i, v in wanted.items())]:
             del self.values[key]
 
     def collect(self):
@@ -160,16 +163,19 @@ class Metrics:
         self.build.labels(package_version()).set(1)
         self._host = socket.gethostname()
 
-    def service_status(self, status) -> None:
+    def service_status(self, status, cameras: Container[str] | None = None) -> None:
         """Copy what a service's Status says: a detector's skipped frames per camera, and (on
-        this host) its process's CPU and memory."""
+        this host) its process's CPU and memory. ``cameras``: the cameras series may be kept for
+        (a detector's total, camera '', always); None: any."""
         if status.service == "detector":
             counts = detector_counts(status.counters)
             for camera, n in skipped(counts).items():
-                self.skipped.labels(camera, status.service, status.instance).set(n)
+                if cameras is None or camera == ALL_CAMERAS or camera in cameras:
+                    self.skipped.labels(camera, status.service, status.instance).set(n)
             for quantity, by_camera in counts.items():
                 for camera, n in by_camera.items():
-                    self.detector_frames[quantity].labels(camera, status.service, status.instance).set(n)
+                    if cameras is None or camera == ALL_CAMERAS or camera in cameras:
+                        self.detector_frames[quantity].labels(camera, status.service, status.instance).set(n)
         if status.host == self._host.split(".")[0] or status.host == self._host:
             usage = process_usage(status.pid)
             if usage is not None:
@@ -203,6 +209,14 @@ class Metrics:
                     metric.remove(*labels)
         for copied in (self.skipped, *self.detector_frames.values()):
             copied.remove_where("camera", camera)
+
+    def forget_service(self, service: str, instance: str) -> None:
+        """Drop every series of a service instance (its state was evicted)."""
+        for gauge in (self.up, self.rss):
+            with contextlib.suppress(KeyError):
+                gauge.remove(service, instance)
+        for copied in (self.restarts, self.decode_errors, self.cpu, self.skipped, *self.detector_frames.values()):
+            copied.remove_where("instance", instance, service=service)
 
     def exposition(self) -> bytes:
         """Every metric in the Prometheus text format, for /metrics."""

@@ -37,7 +37,7 @@ from services.monitor.report import StatsReport
 from services.monitor.run_end import RunEnd
 from services.monitor.settings import MonitorSettings, parse_http
 from services.monitor.snapshot_query import SnapshotQuery
-from services.monitor.stats import CameraStats, Services
+from services.monitor.stats import Services
 from services.monitor.tally import MAX_EVENT_IDS, EventTally
 from services.monitor.view import AnnotatedView
 from services.monitor.web import WebServer
@@ -65,8 +65,8 @@ class Monitor(RunEnd):
         self.lock = threading.Lock()
         self.summary_written = False
         self.book = CameraBook(s.max_cameras, s.camera_ttl_s, s.window_s, LabelCap(s.max_labels))
-        self.services = Services(s.max_services, s.camera_ttl_s)
         self.metrics = Metrics()
+        self.services = Services(s.max_services, s.camera_ttl_s, on_evict=self.metrics.forget_service)
         self.events = EventRing(s.recent_events, int(s.recent_events_mb * 2**20), int(s.max_thumbnail_kb * 1024))
         self.log = EventsLog(s.events_log, int(s.events_log_max_mb * 1024 * 1024)) if s.events_log else None
         self.recordings = RecordingPointer()  # where each logged event is in a running recording
@@ -93,20 +93,14 @@ class Monitor(RunEnd):
         self._subs: list = []
         self._workers: list[threading.Thread] = []
         self._last_expiry = 0.0
+        # What run_end.py reads, by the names it declares: the parts' own maps, not copies.
+        self.cameras = self.book.stats
+        # run_end.py declares these dict; they are bounded maps (MutableMapping), read only with
+        # get() and [] there.
+        self.tracker_counts = self.authority.tracker_counts  # type: ignore[assignment]
+        self.end_seen_ns = self.book.end_seen_ns  # type: ignore[assignment]
 
     # -- what run_end.py and the web server read --------------------------------------------------
-    @property
-    def cameras(self) -> dict[str, CameraStats]:
-        return self.book.stats
-
-    @property
-    def tracker_counts(self):
-        return self.authority.tracker_counts
-
-    @property
-    def end_seen_ns(self):
-        return self.book.end_seen_ns
-
     def snapshot(self) -> dict:
         return self.report.snapshot()
 
@@ -195,11 +189,20 @@ class Monitor(RunEnd):
         for camera_id in gone:
             self.metrics.forget_camera(camera_id)
             self.authority.forget(camera_id)
-        self.svc.counters.update(
-            self.book.counters(),
-            services_refused=self.services.refused,
-            thumbnails_dropped=self.events.thumbnails_dropped,
-        )
+        self.svc.counters.update(self._bounds())
+
+    def _bounds(self) -> dict[str, int]:
+        """What each bound cut: refused, capped, dropped, and evicted per map (``evicted.<what>``)."""
+        return {
+            **self.book.counters(),
+            "services_refused": self.services.refused,
+            "thumbnails_dropped": self.events.thumbnails_dropped,
+            "evicted.services": self.services.evicted,
+            "evicted.camera_counts": self.authority.evicted,
+            "evicted.event_ids": self.tally.evicted,
+            "evicted.recorders": self.recordings.recorders.evicted,
+            "evicted.tracker_runs": self.log.evicted if self.log is not None else 0,
+        }
 
     def _stats_step(self) -> None:
         """One turn of the statistics worker: the expiry once a second, then one message."""

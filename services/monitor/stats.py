@@ -8,6 +8,7 @@ summary is exact however long it ran.
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -300,13 +301,16 @@ class Services:
     """Up/down state and restarts of every instance, from liveliness PUT/DELETE.
 
     At most ``cap`` instances: once full, an instance that is down (or never had a token) and
-    silent for ``ttl_s`` makes room; a new one beyond that is refused and counted.
+    silent for ``ttl_s`` makes room (evicted: counted, and ``on_evict(service, instance)`` told);
+    a new one beyond that is refused and counted.
     """
 
-    def __init__(self, cap: int = 256, ttl_s: float = 60.0):
+    def __init__(self, cap: int = 256, ttl_s: float = 60.0, on_evict: Callable[[str, str], None] | None = None):
         self.by_key: dict[tuple[str, str], ServiceState] = {}
         self.cap, self.ttl_ns = cap, int(ttl_s * 1e9)
         self.refused = 0
+        self.evicted = 0
+        self.on_evict = on_evict
         self._heard: dict[tuple[str, str], int] = {}
 
     def _get(self, service: str, instance: str, now_ns: int) -> ServiceState | None:
@@ -315,6 +319,9 @@ class Services:
             if len(self.by_key) >= self.cap:
                 for old in [k for k, t in self._heard.items() if not self.by_key[k].up and now_ns - t > self.ttl_ns]:
                     del self.by_key[old], self._heard[old]
+                    self.evicted += 1
+                    if self.on_evict is not None:
+                        self.on_evict(*old)
             if len(self.by_key) >= self.cap:
                 self.refused += 1
                 return None

@@ -1,9 +1,12 @@
 """The monitor's HTTP side (aiohttp, in its own thread): live page, JSON, Prometheus, health.
 
-It answers only requests whose ``Host`` is a loopback name, an IP address, the address it is
+Every request goes through one validation boundary (``check_request``, in one middleware):
+it answers only requests whose ``Host`` is a loopback name, an IP address, the address it is
 bound to, this host's name or one of ``allowed_hosts`` (``*``: any): a web page elsewhere that
-rebinds its own DNS name to 127.0.0.1 gets 421, not the stats. A malformed request (a huge URL
-or header) gets aiohttp's 400 and one rate-limited log line, never a traceback.
+rebinds its own DNS name to 127.0.0.1 gets 421, not the stats. Only ``GET``/``HEAD`` of a known
+route with a valid camera name and a URL of at most ``MAX_URL`` characters gets further. A
+malformed request (a huge header) gets aiohttp's 400 and one rate-limited log line, never a
+traceback. Each refusal is counted as ``rejected.http.<reason>``.
 """
 
 from __future__ import annotations
@@ -22,12 +25,43 @@ from typing import Protocol
 from aiohttp import web
 
 from services.monitor.metrics import CONTENT_TYPE_LATEST
+from shared.keys import check_name
 from shared.service import RateLimitedLog
 
 PAGE = Path(__file__).with_name("page.html")
 LOOPBACK_NAMES = frozenset({"localhost", "localhost.localdomain", "ip6-localhost"})
 log = logging.getLogger("visionmesh.monitor.http")
 _bad_requests = RateLimitedLog(log)
+MAX_URL = 2048
+"""Longest path and query answered (the page's own URLs are far shorter)."""
+METHODS = frozenset({"GET", "HEAD"})
+
+
+def count_rejected(counters: dict, reason: str) -> None:
+    """One refused request: ``rejected.http.<reason>`` in the monitor's Status."""
+    key = f"rejected.http.{reason}"
+    counters[key] = counters.get(key, 0) + 1
+
+
+def check_request(
+    method: str, path_qs: str, host: str | None, allowed: frozenset[str], routed: bool, camera: str | None
+) -> tuple[int, str, str] | None:
+    """Why a request is refused, as (status, reason, text), or None to answer it. ``routed``:
+    it names a route the server has; ``camera``: the camera the route names, if any."""
+    if not host_allowed(host, allowed):
+        return 421, "bad_host", "unknown Host\n"
+    if method not in METHODS:
+        return 405, "bad_method", "only GET\n"
+    if len(path_qs) > MAX_URL:
+        return 414, "too_long", "URL too long\n"
+    if not routed:
+        return 404, "not_found", "no such page\n"
+    if camera is not None:
+        try:
+            check_name(camera, "camera")
+        except ValueError:
+            return 400, "bad_camera", "invalid camera name\n"
+    return None
 
 
 def host_name(header: str) -> str:
@@ -65,6 +99,7 @@ class _OneLine(logging.Filter):
     def filter(self, record: logging.LogRecord) -> bool:
         if record.exc_info and record.exc_info[1] is not None:
             self.counters["http_bad_requests"] = self.counters.get("http_bad_requests", 0) + 1
+            count_rejected(self.counters, "malformed")
             exc = record.exc_info[1]
             text = " ".join(str(exc).split())[:160]
             _bad_requests.warning("bad", f"bad HTTP request ({type(exc).__name__}): {text}")
@@ -104,19 +139,34 @@ class WebServer:
         self._thread = threading.Thread(target=self._loop.run_forever, name="http", daemon=True)
 
     @web.middleware
-    async def check_host(self, request: web.Request, handler):
-        if not host_allowed(request.headers.get("Host"), self.allowed_hosts):
+    async def validate(self, request: web.Request, handler):
+        """The one validation boundary every request passes (``check_request``)."""
+        routed = request.match_info.http_exception is None
+        refused = check_request(
+            request.method,
+            request.path_qs,
+            request.headers.get("Host"),
+            self.allowed_hosts,
+            routed,
+            request.match_info.get("camera") if routed else None,
+        )
+        if refused is None:
+            return await handler(request)
+        status, reason, text = refused
+        count_rejected(self.counters, reason)
+        if reason == "bad_host":
             self.counters["http_bad_host"] = self.counters.get("http_bad_host", 0) + 1
             _bad_requests.warning(
                 "host",
                 f"refused HTTP request for Host {request.headers.get('Host', '')[:80]!r}"
                 " (add it to --allowed-hosts if it is yours)",
             )
-            return web.Response(status=421, text="unknown Host\n")
-        return await handler(request)
+        else:
+            _bad_requests.warning(reason, f"refused HTTP request ({reason}): {request.method} {request.path[:80]!r}")
+        return web.Response(status=status, text=text)
 
     def app(self) -> web.Application:
-        app = web.Application(middlewares=[self.check_host])
+        app = web.Application(middlewares=[self.validate])
         app.router.add_get("/", self.page)
         app.router.add_get("/healthz", self.healthz)
         app.router.add_get("/metrics", self.metrics)
