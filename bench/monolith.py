@@ -41,14 +41,14 @@ _END = None
 
 def _open(threads: int | None):
     from services.detector.model import load_model
-    from services.tracker.byte_tracker import ByteTracker, TrackerConfig, warm
+    from services.tracker.byte_tracker import ByteTracker, TrackerConfig
     from services.tracker.events import EventBuilder
     from shared import assets
 
-    # What the detector and tracker services do: the same model and settings, the same warm-up.
+    # What the detector and tracker services do: the same model and settings, the same warm-up
+    # (the tracker's core has nothing to warm).
     detector = load_model(assets.resolve("yolox_nano", str(assets_dir())), threads=threads)
     detector.warmup(2)
-    warm()
     return detector, ByteTracker(TrackerConfig()), EventBuilder("cam0")
 
 
@@ -156,7 +156,9 @@ def serial(video: str, max_frames: int = 0, threads: int | None = None) -> dict:
     """The old anchor, for information: one frame at a time (read, detect, track) in one thread."""
     detector, tracker, events = _open(threads)
     cap = cv2.VideoCapture(video)
-    done_at, cpu_at, inference = [], [], []
+    done_at: list[float] = []
+    cpu_at: list[float] = []
+    inference: list[float] = []
     while not max_frames or len(done_at) < max_frames:
         ok, image = cap.read()
         if not ok:

@@ -12,16 +12,6 @@ from shared.assets import override_dir
 REPO = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture(scope="session", autouse=True)
-def compiled_tracker() -> None:
-    """The tracker's update step is compiled by numba once, into its on-disk cache, before
-    any test starts a tracker process: on a fresh clone that takes tens of seconds, which
-    would otherwise land inside one test's time limit (and in several processes at once)."""
-    from services.tracker.byte_tracker import warm
-
-    warm()
-
-
 @pytest.fixture(scope="session")
 def shared_data() -> Path:
     """The real test material (``../shared/data`` or ``$VISIONMESH_ASSETS``)."""

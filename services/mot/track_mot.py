@@ -32,7 +32,7 @@ from services.mot.evaluate import (
     evaluate,
     format_table,
 )
-from services.tracker.byte_tracker import ByteTracker, TrackerConfig, warm
+from services.tracker.byte_tracker import ByteTracker, TrackerConfig
 from shared.settings import UsageError
 
 __all__ = [
@@ -238,9 +238,7 @@ def track_sequence(
     dets: dict[int, FrameDetections], fps: float, frames: Sequence[int], config: TrackerConfig | None = None
 ) -> SequenceRun:
     """Run a fresh tracker over ``frames`` with stamp_ns = frame / fps (true time stamps,
-    whatever frames are skipped). The update rate it reports leaves out the one-off load of
-    the compiled update step (``warm``)."""
-    warm()
+    whatever frames are skipped). The update rate it reports is of the update() calls alone."""
     tracker, chunks, spent = ByteTracker(config or TrackerConfig()), [], 0.0
     clock = time.perf_counter
     for f in frames:
@@ -325,47 +323,62 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"{e.filename or ''}: {e.strerror or e}") from None
 
 
-def _run(args: argparse.Namespace) -> int:
+def _config(args: argparse.Namespace) -> TrackerConfig:
     try:
-        config = TrackerConfig(
+        return TrackerConfig(
             **{k: getattr(args, k) for k in _FLAGS}, fuse_score=not args.no_fuse_score, output_box=args.output_box
         )
     except ValueError as e:
         raise MotError(f"bad tracker settings: {e}") from None
-    dets_paths = list(args.det)
-    if args.gt and len(dets_paths) > 1:
+
+
+def _out_dir(args: argparse.Namespace, n_inputs: int) -> Path | None:
+    """The folder results go to (None: the one FILE.txt of --out, or no --out); the flags checked."""
+    if args.gt and n_inputs > 1:
         raise MotError("--gt needs exactly one DET.txt (use --score for gt.txt beside each)")
-    out_dir = None
-    if args.out is not None:
-        if args.out.is_dir() or args.out.suffix == "":
-            out_dir = args.out
-            out_dir.mkdir(parents=True, exist_ok=True)
-        elif len(dets_paths) > 1:
-            raise MotError(f"--out {args.out}: several inputs need a directory")
     if (args.fps is not None and args.fps <= 0) or args.default_fps <= 0:
         raise MotError("frame rate must be positive")
     if args.stride < 1:
         raise MotError("--stride must be at least 1")
+    if args.out is None:
+        return None
+    if args.out.is_dir() or args.out.suffix == "":
+        args.out.mkdir(parents=True, exist_ok=True)
+        return args.out
+    if n_inputs > 1:
+        raise MotError(f"--out {args.out}: several inputs need a directory")
+    return None
+
+
+def _ground_truth(args: argparse.Namespace, path: Path) -> GroundTruth | None:
+    gt_path = args.gt or (_find_gt(path) if args.score else None)
+    if args.score and gt_path is None:
+        raise MotError(f"{path}: --score but no gt.txt beside it")
+    if gt_path is not None and not Path(gt_path).is_file():
+        raise MotError(f"{gt_path}: no such file")
+    return read_gt(gt_path, args.gt_format) if gt_path else None
+
+
+def _frames_of(args: argparse.Namespace, path: Path, dets: dict, gt: GroundTruth | None) -> Sequence[int]:
+    info_path = find_seqinfo(path)
+    if info_path:
+        n = read_seqinfo(info_path).seq_length
+    else:
+        n = int(max([max(dets, default=0)] + ([int(gt.rows[:, 0].max())] if gt and len(gt.rows) else [])))
+    return (half_val_frames(n) if args.half_val else range(1, n + 1))[:: args.stride]
+
+
+def _run(args: argparse.Namespace) -> int:
+    config, dets_paths = _config(args), list(args.det)
+    out_dir = _out_dir(args, len(dets_paths))
     scored, total_s, total_n = [], 0.0, 0
     for path in dets_paths:
         if not path.is_file():
             raise MotError(f"{path}: no such file")
         dets = read_detections(path)
-        info_path = find_seqinfo(path)
-        info = read_seqinfo(info_path) if info_path else None
         fps = args.fps or sequence_fps(path, args.default_fps)
-        gt_path = args.gt or (_find_gt(path) if args.score else None)
-        if args.score and gt_path is None:
-            raise MotError(f"{path}: --score but no gt.txt beside it")
-        if gt_path is not None and not Path(gt_path).is_file():
-            raise MotError(f"{gt_path}: no such file")
-        gt = read_gt(gt_path, args.gt_format) if gt_path else None
-        n = (
-            info.seq_length
-            if info
-            else int(max([max(dets, default=0)] + ([int(gt.rows[:, 0].max())] if gt and len(gt.rows) else [])))
-        )
-        frames = (half_val_frames(n) if args.half_val else range(1, n + 1))[:: args.stride]
+        gt = _ground_truth(args, path)
+        frames = _frames_of(args, path, dets, gt)
         res = track_sequence(dets, fps, frames, config)
         total_s, total_n = total_s + res.update_s, total_n + res.updates
         name = _seq_name(path)

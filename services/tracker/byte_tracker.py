@@ -1,4 +1,4 @@
-"""Time-aware ByteTrack: the tracker's pure core (no I/O, no wall clock).
+"""Time-aware ByteTrack: the tracker's pure core (no Z/O, no wall clock).
 
 ByteTrack (Zhang et al. 2022): high-score detections are matched first to every confirmed
 track (tracked or lost), low-score ones then rescue the tracked tracks left over,
@@ -31,13 +31,18 @@ two goes (ByteTrack's remove_duplicate_stracks). What differs, and why:
   IDF1 and 0.1-0.5 HOTA at every stride (bench/README.md).
 * **Coasting under occlusion.** A confirmed track missed for at most ``coast_s`` is still
   reported (state "lost", predicted box) while a tracked box covers ``coast_ioa`` of it.
-* **Struct-of-arrays, compiled.** Tracks are rows of numpy arrays, and one update is one
-  call into machine code (byte_update.py, numba): no fixed cost of many small numpy calls.
+* **Plain numpy, nothing to compile.** Tracks are rows of two arrays, candidate matches a
+  short list of pairs (byte_update.py): a sparse scene costs tens of microseconds an
+  update, and a frame's cost follows the pairs that can match, not tracks x detections x
+  classes.
 
-Classes: a track's class is the majority vote of its detections' labels; every stage
-matches a detection only to a track of its class, except one narrow stage for label
-flicker (a tracked track with nothing of its own class may take a leftover high-score box
-of another class with IoU >= ``relabel_iou``; > 1 disables).
+Classes: a track's class is the majority vote of its detections' labels (over up to
+``VOTE_SLOTS`` labels per track; ties keep the current label, then the label the tracker
+saw first); every stage matches a detection only to a track of its class, except one narrow
+stage for label flicker (a tracked track with nothing of its own class may take a leftover
+high-score box of another class with IoU >= ``relabel_iou``; > 1 disables). The labels seen
+are remembered for that tie-break only, at most ``MAX_LABELS`` of them: past that, the ones
+no live track holds are forgotten, so a stream of ever-new class ids costs no memory.
 """
 
 from __future__ import annotations
@@ -54,32 +59,11 @@ from .protocol import Track, TrackerOutput, check_state, pack_array, unpack_arra
 __all__ = ["ByteTracker", "Track", "TrackerConfig", "TrackerOutput", "warm"]
 
 _STATE_NAMES = np.array(["tentative", "tracked", "lost"])
-_STATE_VERSION = 1
-# Per-track columns, in the order byte_update.py takes them: Kalman mean (n, 8) and
-# covariance blocks (n, 3, 4), id (-1 while tentative), state, hits, stamps of the first and
-# last matched detection, last and best and summed matched score, ByteTrack's hit count (from
-# the first hit >= new_track, the hits >= track_high; 0 before), last matched box, class
-# votes, voted class, update index at birth.
-TRACK_FIELDS = ("mean", "P", "id", "state", "hits", "first", "last", "score", "peak", "sum", "strong", "det", "votes",
-                "cls", "born")  # fmt: skip
-
-
-def params_of(c: TrackerConfig) -> np.ndarray:
-    """The config as byte_update.py's parameter vector (its index constants)."""
-    p = np.zeros(bu.N_PARAMS)
-    for name in ("track_high", "track_low", "new_track", "persist_score", "persist_s", "persist_ratio",
-                 "persist_gap_s", "match_iou", "low_match_iou", "tentative_match_iou", "relabel_iou",
-                 "duplicate_iou", "fuse_score", "gate_sigma", "low_rescues_lost", "min_hits", "lost_buffer_s",
-                 "coast_s", "coast_ioa", "ego_motion_min", "pan_shift"):  # fmt: skip
-        p[getattr(bu, name.upper())] = float(getattr(c, name))
-    p[bu.DETECTION_BOX] = float(c.output_box == "detection")
-    return p
-
-
-def _no_tracks(n_classes: int) -> tuple:
-    f, i = np.empty(0), np.empty(0, np.int64)
-    return (np.empty((0, 8)), np.empty((0, 3, 4)), i, np.empty(0, np.int8), i, i, i, f, f, f, i,
-            np.empty((0, 4)), np.zeros((0, n_classes)), i, i)  # fmt: skip
+_STATE_VERSION = 2
+MAX_LABELS = 4096  # labels remembered for the vote's tie-break (see the module's docstring)
+# Version 1's per-track columns (one array each, votes as one column per label ever seen).
+V1_FIELDS = ("mean", "P", "id", "state", "hits", "first", "last", "score", "peak", "sum", "strong", "det", "votes",
+             "cls", "born")  # fmt: skip
 
 
 class ByteTracker:
@@ -87,8 +71,7 @@ class ByteTracker:
 
     def __init__(self, config: TrackerConfig | None = None) -> None:
         self.config = config = TrackerConfig() if config is None else config
-        self._params = params_of(config)
-        self._noise = config.noise.vector()
+        self._p = bu.Params.of(config)
         self.reset()
 
     def reset(self) -> None:
@@ -96,9 +79,10 @@ class ByteTracker:
         self._next_id = 1
         self._stamp: int | None = None
         self._updates = 0
-        self._classes: dict[int, int] = {}  # class id -> column of the votes
-        self._class_of_col = np.empty(0, np.int64)
-        self._tracks = _no_tracks(0)
+        self._rank: dict[int, int] = {}  # label -> order first seen (the vote's tie-break)
+        self._next_rank = 0
+        self._gated = False  # more than one label seen: classes never mix from then on
+        self._F, self._I = bu.no_tracks()
 
     # -- checkpoints ---------------------------------------------------------------
     def to_state(self) -> dict:
@@ -110,36 +94,44 @@ class ByteTracker:
             "next_id": self._next_id,
             "stamp": self._stamp,
             "updates": self._updates,
-            "class_of_col": self._class_of_col.tolist(),
-            "tracks": {name: pack_array(a) for name, a in zip(TRACK_FIELDS, self._tracks)},
+            "labels": [[k, r] for k, r in self._rank.items()],
+            "next_rank": self._next_rank,
+            "gated": self._gated,
+            "tracks": {"F": pack_array(self._F), "Z": pack_array(self._I)},
         }
 
     @classmethod
     def from_state(cls, state: dict) -> ByteTracker:
-        """A tracker that gives exactly the outputs the one that wrote ``state`` would have."""
+        """A tracker that gives exactly the outputs the one that wrote ``state`` would have
+        (a version 1 state is migrated)."""
+        if isinstance(state, dict) and state.get("kind") == "ByteTracker" and state.get("version") == 1:
+            state = _migrate_v1(state)
         check_state(state, "ByteTracker", _STATE_VERSION)
         t = cls(TrackerConfig(**state["config"]))
         t._next_id, t._stamp, t._updates = state["next_id"], state["stamp"], state["updates"]
-        t._class_of_col = np.array(state["class_of_col"], np.int64)
-        t._classes = {int(k): i for i, k in enumerate(t._class_of_col.tolist())}
-        t._tracks = tuple(np.ascontiguousarray(unpack_array(state["tracks"][name])) for name in TRACK_FIELDS)
+        t._rank = {int(k): int(r) for k, r in state["labels"]}
+        t._next_rank, t._gated = int(state["next_rank"]), bool(state["gated"])
+        F, Z = unpack_array(state["tracks"]["F"]), unpack_array(state["tracks"]["Z"])
+        if F.shape[1:] != (bu.NF,) or Z.shape[1:] != (bu.NI,) or len(F) != len(Z):
+            raise ValueError(f"ByteTracker state: track arrays of shape {F.shape} and {Z.shape}")
+        t._F, t._I = np.ascontiguousarray(F, np.float64), np.ascontiguousarray(Z, np.int64)
         return t
 
-    def _class_columns(self, class_ids: np.ndarray) -> np.ndarray:
+    def _see_labels(self, class_ids: np.ndarray) -> None:
+        """Remember the order labels are first seen in (bounded: MAX_LABELS)."""
         if not len(class_ids):
-            return np.empty(0, np.int64)
+            return
         first = int(class_ids[0])
-        if first in self._classes and (class_ids == first).all():
-            return np.full(len(class_ids), self._classes[first], np.int64)
-        uniq, inverse = np.unique(class_ids, return_inverse=True)
-        for k in uniq.tolist():  # loops over distinct labels, not detections
-            if k not in self._classes:
-                self._classes[k] = len(self._classes)
-                self._class_of_col = np.append(self._class_of_col, k)
-                votes = self._tracks[12]
-                votes = np.concatenate([votes, np.zeros((len(votes), 1))], 1)
-                self._tracks = (*self._tracks[:12], votes, *self._tracks[13:])
-        return np.array([self._classes[k] for k in uniq.tolist()], np.int64)[inverse]
+        if first in self._rank and (len(class_ids) == 1 or np.count_nonzero(class_ids != first) == 0):
+            return
+        for k in np.unique(class_ids).tolist():  # loops over distinct labels, not detections
+            if k not in self._rank:
+                self._rank[k] = self._next_rank
+                self._next_rank += 1
+        self._gated = self._gated or len(self._rank) > 1
+        if len(self._rank) > MAX_LABELS:
+            held = set(self._I[:, bu.VCLS :].ravel().tolist()) | set(class_ids.tolist())
+            self._rank = {k: r for k, r in self._rank.items() if k in held}
 
     # -- the update ----------------------------------------------------------------
     def update(
@@ -152,35 +144,35 @@ class ByteTracker:
         update confirmed and ``removed`` the confirmed ids gone for good.
         """
         stamp_ns = int(stamp_ns)
-        boxes = np.ascontiguousarray(boxes, np.float64).reshape(-1, 4)
-        scores = np.ascontiguousarray(scores, np.float64).reshape(-1)
+        boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
+        scores = np.asarray(scores, np.float64).reshape(-1)
         if class_ids is None:
             class_ids = np.zeros(len(boxes), np.int64)
         else:
-            class_ids = np.ascontiguousarray(class_ids, np.int64).reshape(-1)
+            class_ids = np.asarray(class_ids, np.int64).reshape(-1)
         if not len(boxes) == len(scores) == len(class_ids):
             raise ValueError("boxes, scores and class_ids must have the same length")
         boxes, scores, class_ids = bu.valid(boxes, scores, class_ids, self.config.track_low)
-        det_col = self._class_columns(class_ids)
+        self._see_labels(class_ids)
         prev = stamp_ns if self._stamp is None else self._stamp
         self._stamp = stamp_ns if self._stamp is None else max(self._stamp, stamp_ns)
         self._updates += 1
-        self._tracks, self._next_id, confirmed, removed, report = bu.step(
-            self._tracks, boxes, scores, class_ids, det_col, self._class_of_col, stamp_ns, prev,
-            self._updates, self._next_id, self._params, self._noise,
-        )  # fmt: skip
-        ids, cls, score, box, velocity, first, hits, state = report
+        frame = bu.Frame(boxes, scores, class_ids, self.config.track_high)
+        self._F, self._I, self._next_id, confirmed, removed, f, i, box = bu.step(
+            self._F, self._I, frame, stamp_ns, prev, self._updates, self._next_id, self._p, self._gated, self._rank
+        )
+        first = i[:, bu.FIRST]
         return TrackerOutput(
             stamp_ns=stamp_ns,
-            track_id=ids,
-            class_id=cls,
-            score=score,
+            track_id=i[:, bu.ID],
+            class_id=i[:, bu.CLS],
+            score=f[:, bu.SCORE],
             box=box,
-            velocity=velocity,
+            velocity=f[:, 4:6],
             age_s=(stamp_ns - first) / 1e9,
-            hits=hits,
+            hits=i[:, bu.HITS],
             first_seen_ns=first,
-            state=_STATE_NAMES[state],
+            state=_STATE_NAMES[i[:, bu.STATE]],
             confirmed=confirmed.tolist(),
             removed=removed.tolist(),
         )
@@ -188,22 +180,48 @@ class ByteTracker:
     def flush(self) -> TrackerOutput:
         """End of stream: drop every track; confirmed ones are reported as removed."""
         removed = self.active_ids()
-        self._tracks = _no_tracks(len(self._classes))
+        self._F, self._I = bu.no_tracks()
         return TrackerOutput(stamp_ns=self._stamp or 0, removed=removed)
 
     def active_ids(self) -> list[int]:
         """Ids of confirmed tracks still alive (tracked or lost within the buffer)."""
-        return self._tracks[2][self._tracks[3] != bu.TENTATIVE].tolist()
+        return self._I[self._I[:, bu.STATE] != bu.TENTATIVE, bu.ID].tolist()
 
     def __len__(self) -> int:
         """Live tracks, tentative ones included."""
-        return len(self._tracks[2])
+        return len(self._I)
+
+
+def _migrate_v1(state: dict) -> dict:
+    """A version 1 state (one array per field, a vote column per label ever seen) as version 2."""
+    t = {name: unpack_array(state["tracks"][name]) for name in V1_FIELDS}
+    n, labels = len(t["id"]), [int(k) for k in state["class_of_col"]]
+    F, Z = np.zeros((n, bu.NF)), np.zeros((n, bu.NI), np.int64)
+    F[:, 0:8], F[:, bu.P0 : bu.P0 + 12] = t["mean"], t["P"].reshape(n, 12)
+    F[:, bu.SCORE], F[:, bu.PEAK], F[:, bu.SUM], F[:, bu.DET : bu.DET + 4] = t["score"], t["peak"], t["sum"], t["det"]
+    for col, name in ((bu.ID, "id"), (bu.STATE, "state"), (bu.HITS, "hits"), (bu.FIRST, "first"), (bu.LAST, "last"),
+                      (bu.STRONG, "strong"), (bu.CLS, "cls"), (bu.BORN, "born")):  # fmt: skip
+        Z[:, col] = t[name]
+    Z[:, bu.VCLS :] = bu.NO_CLASS
+    for r in range(n):  # the voted label first, then the most-voted others
+        votes = t["votes"][r]
+        own = labels.index(int(Z[r, bu.CLS]))
+        others = [c for c in np.argsort(-votes, kind="stable").tolist() if c != own and votes[c] > 0]
+        for slot, c in enumerate([own, *others][: bu.VOTE_SLOTS]):
+            Z[r, bu.VCLS + slot], F[r, bu.VOTES + slot] = labels[c], votes[c]
+    return {
+        **{k: v for k, v in state.items() if k not in ("tracks", "class_of_col")},
+        "version": _STATE_VERSION,
+        "labels": [[k, r] for r, k in enumerate(labels)],
+        "next_rank": len(labels),
+        "gated": len(labels) > 1,
+        "tracks": {"F": pack_array(F), "Z": pack_array(Z)},
+    }
 
 
 def warm() -> float:
-    """Compile the update step now, or load it from numba's cache: tens of seconds the first
-    time after an install, a fraction of one after that. Start-up pays for it, not the first
-    frame. Returns the seconds it took."""
+    """Nothing to compile: one small update, so the first frame pays for no first-use cost
+    (numpy and scipy are imported with this module). Returns the seconds it took (ms)."""
     start = time.perf_counter()
     tracker = ByteTracker()
     tracker.update(np.array([[0.0, 0.0, 10.0, 10.0]]), np.array([0.9]), None, 0)

@@ -1,375 +1,453 @@
-"""One ByteTracker update as a single compiled (numba) call: the algorithm itself.
+"""One ByteTracker update, in numpy and plain Python: the algorithm itself.
 
-Why compiled: on a sparse scene (TUD-Campus, ~5 boxes a frame) a numpy version spends its
-~250 us per update on ~100 small array operations and ~180 Python calls, not on
-arithmetic. One call into machine code removes that fixed cost (bench/tracker.py measures
-it against the peers). byte_tracker.py holds the state between calls, the checkpoints and
-the output; what this step does, and where it differs from ByteTrack, is documented there.
+byte_tracker.py holds the state between calls, the checkpoints and the output; what this
+step does, and where it differs from ByteTrack, is documented there. Why it is fast without
+a compiler (bench/tracker.py measures it against the peers): on a sparse scene an update is
+bound by the fixed cost of each numpy call (~1 us), not by arithmetic, so the step is
+written to make few of them:
 
-Tracks are rows of the arrays in ``Tracks`` (byte_tracker.TRACK_FIELDS order); ``step``
-returns new arrays where rows were added or dropped and changes the others in place.
+* **Two arrays per tracker.** Every track is one row of a float block ``F`` and one row of
+  an integer block ``Z`` (the column constants below): adding or dropping tracks, or
+  taking the matched ones, is two array operations, not one per field.
+* **Candidate pairs, not matrices.** The overlaps are computed once, as the pairs (track
+  row, detection) that can match at all (IoU > 0, same class); the association stages then
+  walk that short list in plain Python, and the optimal assignment is solved only where a
+  track or a detection has two admissible partners. A frame's cost follows its pairs: a
+  thousand classes of one box each stay cheap (``PAIR_LIMIT``).
+* **Work only where there is some.** No lost track: no expiry, duplicate or coasting
+  check; no tentative track: no grown boxes and no persistence rule; no free detection: no
+  further stage.
 """
 
 from __future__ import annotations
 
-import hashlib
-import os
-from pathlib import Path
+from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
-from .kalman import MEAS, initiate_rows, predict_rows, update_rows
-from .matching import assign, iou_and_ioa, padded_iou, xywh_to_xyxy
+from . import kalman
+from .config import TrackerConfig
+from .matching import assign_pairs, iou_and_ioa, pair_iou
 
 TENTATIVE, TRACKED, LOST = 0, 1, 2
+VOTE_SLOTS = 4  # labels a track keeps votes for (the majority vote is exact up to this many)
+NO_CLASS = np.iinfo(np.int64).min  # an unused vote slot
+PAIR_LIMIT = 1 << 16  # tracks x detections above this: candidate pairs by class, not all at once
 
-# positions in the parameter vector (byte_tracker.params_of builds it from TrackerConfig)
-(
-    TRACK_HIGH,
-    TRACK_LOW,
-    NEW_TRACK,
-    PERSIST_SCORE,
-    PERSIST_S,
-    PERSIST_RATIO,
-    PERSIST_GAP_S,
-    MATCH_IOU,
-    LOW_MATCH_IOU,
-    TENTATIVE_MATCH_IOU,
-    RELABEL_IOU,
-    DUPLICATE_IOU,
-    FUSE_SCORE,
-    GATE_SIGMA,
-    LOW_RESCUES_LOST,
-    MIN_HITS,
-    LOST_BUFFER_S,
-    COAST_S,
-    COAST_IOA,
-    EGO_MOTION_MIN,
-    PAN_SHIFT,
-    DETECTION_BOX,
-) = range(22)
-N_PARAMS = 22
+# Columns of F (float64): Kalman mean (cx cy w h and their velocities), covariance blocks
+# pp pv vv (4 each, kalman.py), last / best / summed matched score, last matched box, vote
+# counts (slot 0 is the voted class).
+MEAN, P0, SCORE, PEAK, SUM, DET, VOTES = 0, 8, 20, 21, 22, 23, 27
+NF = VOTES + VOTE_SLOTS
+# Columns of Z (int64): id (-1 while tentative), state, hits, stamps of the first and last
+# matched detection, ByteTrack's hit count (from the first hit >= new_track, the hits >=
+# track_high; 0 before), voted class, update index at birth, class of each vote slot.
+ID, STATE, HITS, FIRST, LAST, STRONG, CLS, BORN, VCLS = range(9)
+NI = VCLS + VOTE_SLOTS
+
+_NONE = np.empty(0, np.int64)
+_SIZES = [2, 3, 2, 3]  # the size each of cx, cy, w, h scales with
+Pairs = list[tuple[int, int, float, float]]
 
 
-def _drop_cache_if_callees_changed() -> None:
-    """numba keys a cached function by its own file only (a documented limitation), so an
-    edit of kalman.py or matching.py would leave the cached ``step`` with their old code
-    compiled in. A digest of those files kept beside the cache drops it when they change."""
-    here = Path(__file__).parent
-    digest = hashlib.sha256(b"".join((here / f).read_bytes() for f in ("kalman.py", "matching.py"))).hexdigest()
-    cache, marker = here / "__pycache__", here / "__pycache__" / "byte_update.callees"
-    try:
-        if marker.read_text() == digest:
-            return
-    except OSError:
-        pass
-    # numba's own folder for it: beside the code, or NUMBA_CACHE_DIR mirroring the code's path
-    folders = [cache] + ([Path(os.environ["NUMBA_CACHE_DIR"])] if os.environ.get("NUMBA_CACHE_DIR") else [])
-    try:
-        for folder in folders:
-            for f in folder.rglob("byte_update.*.nb[ic]"):
-                f.unlink()
-        cache.mkdir(exist_ok=True)
-        marker.write_text(digest)
-    except OSError:  # a read-only install: its cache was built from the files it ships
-        pass
+@dataclass(frozen=True)
+class Params:
+    """TrackerConfig as the numbers the step compares with (Python floats, stamps in ns)."""
+
+    c: TrackerConfig
+    noise: np.ndarray
+    lost_buffer_ns: float
+    persist_ns: float
+    persist_gap_ns: float
+    coast_ns: float
+    born_score: float
+
+    @classmethod
+    def of(cls, c: TrackerConfig) -> Params:
+        return cls(
+            c, c.noise.vector(), c.lost_buffer_s * 1e9, c.persist_s * 1e9, c.persist_gap_s * 1e9, c.coast_s * 1e9,
+            min(c.persist_score, c.new_track),
+        )  # fmt: skip
 
 
-_drop_cache_if_callees_changed()
+def no_tracks() -> tuple[np.ndarray, np.ndarray]:
+    return np.empty((0, NF)), np.empty((0, NI), np.int64)
 
 
-@njit(cache=True, nogil=True)
-def valid(boxes, scores, class_ids, track_low):
+def valid(boxes: np.ndarray, scores: np.ndarray, class_ids: np.ndarray, track_low: float):
     """The detections that take part: score > track_low, a finite box of positive size."""
-    ok = np.empty(len(scores), np.bool_)
-    for i in range(len(scores)):
-        b = boxes[i]
-        ok[i] = (
-            scores[i] > track_low and b[2] > b[0] and b[3] > b[1] and np.isfinite(b).all() and np.isfinite(scores[i])
-        )
-    if ok.all():
+    ok = (scores > track_low) & (scores < np.inf) & (boxes[:, 2] > boxes[:, 0]) & (boxes[:, 3] > boxes[:, 1])
+    if np.count_nonzero(ok) == len(ok) and np.isfinite(boxes).all():
         return boxes, scores, class_ids
+    ok &= np.isfinite(boxes).all(axis=1)
     return boxes[ok], scores[ok], class_ids[ok]
 
 
-@njit(cache=True, nogil=True)
-def _take(t, idx):
-    """Rows ``idx`` of every track array."""
-    return (
-        t[0][idx], t[1][idx], t[2][idx], t[3][idx], t[4][idx], t[5][idx], t[6][idx], t[7][idx],
-        t[8][idx], t[9][idx], t[10][idx], t[11][idx], t[12][idx], t[13][idx], t[14][idx],
-    )  # fmt: skip
+def track_boxes(F: np.ndarray) -> np.ndarray:
+    """x1 y1 x2 y2 of every track's predicted box."""
+    half = F[:, 2:4] / 2
+    return np.concatenate((F[:, 0:2] - half, F[:, 0:2] + half), axis=1)
 
 
-@njit(cache=True, nogil=True)
-def _stage(track_mask, det_mask, sim, min_sim, matched, free_det):
-    """Optimal matching of unmatched tracks in ``track_mask`` to free detections in
-    ``det_mask`` at similarity >= min_sim; marks both as taken. Returns (rows, detections)."""
-    de = np.nonzero(det_mask & free_det)[0]
-    if not len(de):  # free detections run out first on sparse scenes: test them first
-        return np.empty(0, np.int64), np.empty(0, np.int64)
-    tr = np.nonzero(track_mask & ~matched)[0]
-    if not len(tr):
-        return np.empty(0, np.int64), np.empty(0, np.int64)
-    cost = np.empty((len(tr), len(de)))
-    for a in range(len(tr)):
-        for b in range(len(de)):
-            cost[a, b] = 1.0 - sim[tr[a], de[b]]
-    r, k = assign(cost, 1.0 - min_sim)
-    r, k = tr[r], de[k]
-    matched[r] = True
-    free_det[k] = False
-    return r, k
+class Frame:
+    """One frame's detections, and which of them the association has taken so far."""
+
+    def __init__(self, boxes: np.ndarray, scores: np.ndarray, class_ids: np.ndarray, high: float) -> None:
+        self.boxes, self.scores, self.class_ids = boxes, scores, class_ids
+        self.size = boxes[:, 2:] - boxes[:, :2]
+        self.area = self.size[:, 0] * self.size[:, 1]
+        self.high = (scores >= high).tolist()
+        self.free = [True] * len(scores)
+
+    def overlaps(self, boxes: np.ndarray, pad: np.ndarray | None) -> np.ndarray:
+        """matching.padded_iou of ``boxes`` with these detections (their sizes kept)."""
+        wh = np.minimum(boxes[:, None, 2:], self.boxes[None, :, 2:]) - np.maximum(
+            boxes[:, None, :2], self.boxes[None, :, :2]
+        )
+        size_a = boxes[:, 2:] - boxes[:, :2]
+        if pad is None:
+            area_b = self.area
+        else:
+            grow = 2.0 * pad
+            wh += grow[:, None, :]
+            size_a += grow
+            grown = self.size[None, :, :] + grow[:, None, :]
+            area_b = grown[..., 0] * grown[..., 1]
+        np.maximum(wh, 0.0, out=wh)
+        inter = wh[..., 0] * wh[..., 1]
+        return inter / ((size_a[:, 0] * size_a[:, 1])[:, None] + area_b - inter)
 
 
-@njit(cache=True, nogil=True)
-def _overlaps(mean, P, state, cls, boxes, class_ids, gated, gate_sigma, q):
-    """IoU of every predicted track box with every detection, tentative tracks' boxes grown
-    by ``gate_sigma`` position stds beyond a measurement's (their velocity is unknown);
-    0 across classes when ``gated``."""
-    pad = np.zeros((len(mean), 2))
-    if gate_sigma > 0:
-        for i in range(len(mean)):
-            if state[i] == TENTATIVE:
-                for k in range(2):
-                    meas = (q[MEAS] * mean[i, 2 + k]) ** 2
-                    pad[i, k] = gate_sigma * np.sqrt(max(P[i, 0, k] - meas, 0.0))
-    iou = padded_iou(xywh_to_xyxy(mean), boxes, pad)
-    if gated:
-        for i in range(len(mean)):
-            for j in range(len(boxes)):
-                if cls[i] != class_ids[j]:
-                    iou[i, j] = 0.0
-    return iou, pad
+class Association:
+    """The candidate pairs of one update and the matches made from them, stage by stage.
+
+    ``pairs`` lists (row, detection, IoU, similarity) with IoU > 0 within a class; the
+    similarity is the IoU times the detection's score where ``fuse_score``.
+    """
+
+    def __init__(self, F: np.ndarray, Z: np.ndarray, frame: Frame, p: Params, gated: bool) -> None:
+        self.frame, self.p, self.gated = frame, p, gated
+        self.state = state = Z[:, STATE].tolist()
+        self.confirmed = [x != TENTATIVE for x in state]
+        self.matched = [False] * len(F)
+        self.pad = _pads(F, Z, p)
+        self.pairs = self.candidates(track_boxes(F), None, Z[:, CLS]) if len(frame.free) else []
+        self.rows: list[int] = []
+        self.cols: list[int] = []
+
+    def candidates(self, boxes: np.ndarray, rows: np.ndarray | None, cls: np.ndarray) -> Pairs:
+        f = self.frame
+        pad = self.pad if self.pad is None or rows is None else self.pad[rows]
+        if len(boxes) * len(f.free) <= PAIR_LIMIT:
+            iou = f.overlaps(boxes, pad)
+            if self.gated:
+                iou[cls[:, None] != f.class_ids[None, :]] = 0.0
+            a, b = np.nonzero(iou)
+            v = iou[a, b]
+        else:
+            a, b = _same_class_pairs(cls, f.class_ids, self.gated)
+            v = pair_iou(boxes[a], f.boxes[b], None if pad is None else pad[a])
+            keep = v > 0
+            a, b, v = a[keep], b[keep], v[keep]
+        s = v * f.scores[b] if self.p.c.fuse_score else v
+        return list(zip((a if rows is None else rows[a]).tolist(), b.tolist(), v.tolist(), s.tolist()))
+
+    def stage(
+        self, track_ok: list[bool], det_ok: list[bool], fused: bool, min_sim: float, pairs: Pairs | None = None
+    ) -> list[int]:
+        """Optimal matching of unmatched tracks where ``track_ok`` to free detections where
+        ``det_ok`` at similarity >= min_sim (1 - sim < 1 - min_sim, ByteTrack's cost), over
+        this update's pairs or ``pairs``; marks both as taken. Returns the rows."""
+        matched, free, thresh = self.matched, self.frame.free, 1.0 - min_sim
+        k = 3 if fused else 2
+        cand = [
+            (q[0], q[1], 1.0 - q[k])
+            for q in (self.pairs if pairs is None else pairs)
+            if free[q[1]] and det_ok[q[1]] and track_ok[q[0]] and not matched[q[0]] and 1.0 - q[k] < thresh
+        ]
+        if not cand:
+            return []
+        rows, cols, _ = zip(*cand)
+        if len(set(rows)) < len(rows) or len(set(cols)) < len(cols):  # a real assignment problem
+            r, c, cost = (np.array(x) for x in zip(*cand))
+            rows, cols = (x.tolist() for x in assign_pairs(r, c, cost, thresh))
+        for i in rows:
+            matched[i] = True
+        for j in cols:
+            free[j] = False
+        self.rows += rows
+        self.cols += cols
+        return list(rows)
+
+    def left(self) -> bool:
+        """Whether a free detection and an unmatched track still overlap."""
+        free, matched = self.frame.free, self.matched
+        return any(free[q[1]] and not matched[q[0]] for q in self.pairs)
 
 
-@njit(cache=True, nogil=True)
-def _similarity(iou, scores, fuse):
-    if not fuse:
-        return iou
-    return iou * scores.reshape(1, -1)
+def _pads(F: np.ndarray, Z: np.ndarray, p: Params) -> np.ndarray | None:
+    """Tentative tracks' boxes are grown by ``gate_sigma`` position stds beyond a
+    measurement's (their velocity is unknown); None when no row is grown."""
+    other = Z[:, STATE] != TENTATIVE
+    if p.c.gate_sigma <= 0 or np.count_nonzero(other) == len(other):
+        return None
+    meas = np.square(p.noise[kalman.MEAS] * F[:, 2:4])
+    pad = p.c.gate_sigma * np.sqrt(np.maximum(F[:, P0 : P0 + 2] - meas, 0.0))
+    pad[other] = 0.0
+    return pad
 
 
-@njit(cache=True, nogil=True)
-def _median(x):
-    s = np.sort(x)
+def _same_class_pairs(cls_t: np.ndarray, cls_d: np.ndarray, gated: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Every (track, detection) pair of one class, without a tracks x detections matrix: a
+    thousand classes of one box each give a thousand pairs."""
+    if not gated:
+        return np.divmod(np.arange(len(cls_t) * len(cls_d)), len(cls_d))
+    order = np.argsort(cls_d, kind="stable")
+    sorted_d = cls_d[order]
+    lo = np.searchsorted(sorted_d, cls_t, "left")
+    count = np.searchsorted(sorted_d, cls_t, "right") - lo
+    a = np.repeat(np.arange(len(cls_t)), count)
+    start = np.repeat(lo - (np.cumsum(count) - count), count)
+    return a, order[start + np.arange(len(a))]
+
+
+def _median(x: list[float]) -> float:
+    s = sorted(x)
     return (s[(len(s) - 1) // 2] + s[len(s) // 2]) / 2
 
 
-@njit(cache=True, nogil=True)
-def _camera_shift(t, boxes, scores, class_ids, gated, iou, pad, sim, m1, matched, free_det, p, q):
+def camera_shift(F: np.ndarray, Z: np.ndarray, a: Association, rows: list[int]) -> None:
     """Camera motion: the median stage-1 innovation of tracked tracks is the image shift no
     velocity predicted (a pan, a shake; ~0 for a static camera). Everything still unmatched
     is shifted by it and stage 1 gets a second go; a shift well beyond detection noise is a
-    pan and moves the tracks matched at once too, so no velocity learns the camera's motion.
-    Returns stage 1's matches, the second go included, and the similarity from then on."""
-    mean, state = t[0], t[3]
-    rows, dets = m1
-    steady_sel = state[rows] == TRACKED
-    steady, steady_dets = rows[steady_sel], dets[steady_sel]
-    confirmed_left = (state != TENTATIVE) & ~matched
-    if p[EGO_MOTION_MIN] == 0 or len(steady) < p[EGO_MOTION_MIN] or not confirmed_left.any():
-        return m1, sim
-    b = boxes[steady_dets]
-    dx = _median((b[:, 0] + b[:, 2]) / 2 - mean[steady, 0])
-    dy = _median((b[:, 1] + b[:, 3]) / 2 - mean[steady, 1])
-    rest = np.nonzero(~matched)[0]
-    mean[rest, 0] += dx
-    mean[rest, 1] += dy
-    w, h = mean[steady, 2].sum() / len(steady), mean[steady, 3].sum() / len(steady)  # mean box size
-    if abs(dx) > p[PAN_SHIFT] * w or abs(dy) > p[PAN_SHIFT] * h:
-        mean[rows, 0] += dx
-        mean[rows, 1] += dy
-    if not free_det.any():  # no later stage can match: skip the new overlaps
-        return m1, sim
-    again = padded_iou(xywh_to_xyxy(mean[rest]), boxes, pad[rest])
-    for a in range(len(rest)):
-        for j in range(len(boxes)):
-            iou[rest[a], j] = 0.0 if gated and t[13][rest[a]] != class_ids[j] else again[a, j]
-    sim2 = _similarity(iou, scores, p[FUSE_SCORE] > 0)
-    r2, k2 = _stage(state != TENTATIVE, scores >= p[TRACK_HIGH], sim2, p[MATCH_IOU], matched, free_det)
-    return (np.concatenate((rows, r2)), np.concatenate((dets, k2))), sim2
+    pan and moves the tracks matched at once too, so no velocity learns the camera's motion."""
+    c, state, matched = a.p.c, a.state, a.matched
+    steady = [(r, j) for r, j in zip(rows, a.cols) if state[r] == TRACKED]
+    if c.ego_motion_min == 0 or len(steady) < c.ego_motion_min:
+        return
+    if all(matched[r] or state[r] == TENTATIVE for r in range(len(matched))):
+        return
+    track = F[[r for r, _ in steady], 0:4].tolist()
+    det = a.frame.boxes[[j for _, j in steady]].tolist()
+    dx = _median([(b[0] + b[2]) / 2 - t[0] for b, t in zip(det, track)])
+    dy = _median([(b[1] + b[3]) / 2 - t[1] for b, t in zip(det, track)])
+    w, h = sum(t[2] for t in track) / len(track), sum(t[3] for t in track) / len(track)  # mean box size
+    rest = np.array([r for r in range(len(matched)) if not matched[r]], np.int64)
+    moved = rest if abs(dx) <= c.pan_shift * w and abs(dy) <= c.pan_shift * h else np.concatenate((rest, rows))
+    F[moved, 0:2] += (dx, dy)
+    if not any(a.frame.free):  # no later stage can match: skip the new overlaps
+        return
+    kept = [q for q in a.pairs if matched[q[0]]]
+    a.pairs = kept + a.candidates(track_boxes(F[rest]), rest, Z[rest, CLS])
+    a.stage(a.confirmed, a.frame.high, True, c.match_iou)
 
 
-@njit(cache=True, nogil=True)
-def _apply(t, rows, cols, boxes, scores, det_col, stamp_ns, p, q):
-    """Step 6: each matched track takes its detection (Kalman update, hits, scores, votes)."""
-    state, hits, last, score, peak, total, strong, det, votes = t[3], t[4], t[6], t[7], t[8], t[9], t[10], t[11], t[12]
-    update_rows(t[0], t[1], rows, boxes[cols], q)
-    for n in range(len(rows)):
-        r, k = rows[n], cols[n]
-        sc = scores[k]
-        if state[r] != TENTATIVE:
-            state[r] = TRACKED
-        hits[r] += 1
-        last[r] = stamp_ns
-        score[r], peak[r] = sc, max(peak[r], sc)
-        total[r] += sc
-        if strong[r] > 0:
-            strong[r] += 1 if sc >= p[TRACK_HIGH] else 0
-        else:
-            strong[r] = 1 if sc >= p[NEW_TRACK] else 0
-        det[r] = boxes[k]
-        votes[r, det_col[k]] += 1
-
-
-@njit(cache=True, nogil=True)
-def _relabel(t, rows, class_of_col):
-    """After a cross-class match the majority vote may change; ties keep the current label."""
-    votes, cls = t[12], t[13]
-    for r in rows:
-        v = votes[r].copy()
-        v[np.nonzero(class_of_col == cls[r])[0][0]] += 0.5
-        cls[r] = class_of_col[np.argmax(v)]
-
-
-@njit(cache=True, nogil=True)
-def _settle(t, tentative, matched, stamp_ns, prev_ns, updates, next_id, p):
-    """Step 7: unmatched tracked -> lost; tentative ones are confirmed by a high score or by
-    persistence, and die when missed for longer than persist_gap_s. Returns (tracks, next id,
-    ids confirmed)."""
-    tid, state, hits, first, last, total, strong, born = t[2], t[3], t[4], t[5], t[6], t[9], t[10], t[14]
-    state[(state == TRACKED) & ~matched] = LOST
-    if not tentative.any():
-        return t, next_id, np.empty(0, np.int64)
-    steady = hits >= p[PERSIST_RATIO] * (updates - born + 1)
-    # (one that scored new_track is ByteTrack's tentative track: its first miss ends it); a
-    # single missed update is always forgiven, whatever the rate
-    gap = (stamp_ns - last <= p[PERSIST_GAP_S] * 1e9) | (last >= prev_ns)
-    keep = ~tentative | matched | (gap & (strong == 0))
-    persisted = (
-        steady & (hits >= p[MIN_HITS]) & (stamp_ns - first >= p[PERSIST_S] * 1e9) & (total >= p[PERSIST_SCORE] * hits)
-    )
-    promote = np.nonzero(tentative & matched & ((strong >= p[MIN_HITS]) | persisted))[0]
-    new_ids = np.arange(next_id, next_id + len(promote))
-    tid[promote] = new_ids
-    state[promote] = TRACKED
-    if not keep.all():
-        t = _take(t, np.nonzero(keep)[0])
-    return t, next_id + len(promote), new_ids
-
-
-@njit(cache=True, nogil=True)
-def _born(t, boxes, scores, class_ids, det_col, stamp_ns, updates, p, q):
-    """Step 8: tentative tracks from the detections nobody took."""
-    n = len(boxes)
-    mean, P = initiate_rows(boxes, q)
-    votes = np.zeros((n, t[12].shape[1]))
-    for i in range(n):
-        votes[i, det_col[i]] = 1.0
-    stamps = np.full(n, stamp_ns, np.int64)
-    cat = np.concatenate
-    return (
-        cat((t[0], mean)), cat((t[1], P)), cat((t[2], np.full(n, -1, np.int64))),
-        cat((t[3], np.full(n, TENTATIVE, np.int8))), cat((t[4], np.ones(n, np.int64))),
-        cat((t[5], stamps)), cat((t[6], stamps)), cat((t[7], scores)), cat((t[8], scores)),
-        cat((t[9], scores)), cat((t[10], (scores >= p[NEW_TRACK]).astype(np.int64))), cat((t[11], boxes)),
-        cat((t[12], votes)), cat((t[13], class_ids)), cat((t[14], np.full(n, updates, np.int64))),
-    )  # fmt: skip
-
-
-@njit(cache=True, nogil=True)
-def _report(t, stamp_ns, p):
-    """Step 9: the rows to report and their boxes. A lost track on top of a tracked one is a
-    duplicate and the one followed for less time goes (ByteTrack's remove_duplicate_stracks);
-    a confirmed track missed for at most coast_s is still reported while a tracked box covers
-    coast_ioa of it (an occlusion, not a departure). Returns (tracks, ids dropped, rows, boxes)."""
-    dropped = np.empty(0, np.int64)
-    while True:
-        mean, tid, state, first, last = t[0], t[2], t[3], t[5], t[6]
-        boxes = xywh_to_xyxy(mean)
-        tracked, lost = np.nonzero(state == TRACKED)[0], np.nonzero(state == LOST)[0]
-        coast = (state == LOST) & (stamp_ns - last <= p[COAST_S] * 1e9)
-        if len(lost) and len(tracked):
-            iou, cover = iou_and_ioa(boxes[lost], boxes[tracked])
-            li, ti = np.nonzero(iou > p[DUPLICATE_IOU])
-            if len(li):  # rare: drop, then look again
-                drop = np.zeros(len(tid), np.bool_)
-                for a in range(len(li)):
-                    lo, tr = lost[li[a]], tracked[ti[a]]
-                    drop[tr if stamp_ns - first[tr] < stamp_ns - first[lo] else lo] = True
-                dropped = np.concatenate((dropped, tid[drop]))
-                t = _take(t, np.nonzero(~drop)[0])
-                continue
-            if p[COAST_IOA] > 0:
-                for a in range(len(lost)):
-                    if cover[a].max() < p[COAST_IOA]:
-                        coast[lost[a]] = False
-        elif p[COAST_IOA] > 0:
-            coast[:] = False
-        rows = np.nonzero((state == TRACKED) | coast)[0]
-        box = boxes[rows]
-        if p[DETECTION_BOX] > 0:
-            for a in range(len(rows)):
-                if state[rows[a]] == TRACKED:
-                    box[a] = t[11][rows[a]]
-        return t, dropped, rows, box
-
-
-@njit(cache=True, nogil=True)
-def step(t, boxes, scores, class_ids, det_col, class_of_col, stamp_ns, prev_ns, updates, next_id, p, q):
-    """One update: valid detections (``valid``) at ``stamp_ns``, the previous stamp
-    ``prev_ns``; ``det_col`` is each detection's column of the class votes and
-    ``class_of_col`` the class of each column.
-
-    Returns (tracks, next id, ids confirmed, confirmed ids removed, report) where report is
-    (ids, classes, scores, boxes, velocities, stamps first seen, hits, states) of the
-    tracks to report.
-    """
-    # Step 1: predict to this stamp (out-of-order or repeated: nothing moves); expire lost
-    # tracks before association so a stale track is never revived.
-    predict_rows(t[0], t[1], max(stamp_ns - prev_ns, 0) / 1e9, q)
-    expired = (t[3] == LOST) & (stamp_ns - t[6] > p[LOST_BUFFER_S] * 1e9)
-    removed = t[2][expired]
-    if len(removed):
-        t = _take(t, np.nonzero(~expired)[0])
-    mean, P, state = t[0], t[1], t[3]
-    gated = len(class_of_col) > 1  # classes never mix (nothing to gate while only one was seen)
-    iou, pad = _overlaps(mean, P, state, t[13], boxes, class_ids, gated, p[GATE_SIGMA], q)
-    sim = _similarity(iou, scores, p[FUSE_SCORE] > 0)
-    high = scores >= p[TRACK_HIGH]
-    free_det, matched = np.ones(len(boxes), np.bool_), np.zeros(len(state), np.bool_)
+def associate(F: np.ndarray, Z: np.ndarray, frame: Frame, p: Params, gated: bool, rank):
+    """Steps 2-5: the matches (rows, detections) and the rows the relabel stage matched."""
+    c = p.c
+    a = Association(F, Z, frame, p, gated)
     # Step 2: confirmed tracks with high-score detections, then again after the camera shift.
-    m1 = _stage(state != TENTATIVE, high, sim, p[MATCH_IOU], matched, free_det)
-    m1, sim = _camera_shift(t, boxes, scores, class_ids, gated, iou, pad, sim, m1, matched, free_det, p, q)
+    rows = a.stage(a.confirmed, frame.high, True, c.match_iou)
+    camera_shift(F, Z, a, rows)
     # Step 3: low-score detections rescue tracked tracks, and lost ones that never scored
     # high: a track confirmed by persistence is matched at its own confidence, or its first
     # miss would end it.
-    rescued = state == TRACKED
-    if p[LOW_RESCUES_LOST] > 0:
-        rescued = rescued | ((state == LOST) & (t[8] < p[TRACK_HIGH]))
-    m2 = _stage(rescued, ~high, iou, p[LOW_MATCH_IOU], matched, free_det)
+    if a.left():
+        if c.low_rescues_lost:
+            rescued = [s == TRACKED or (s == LOST and v < c.track_high) for s, v in zip(a.state, F[:, PEAK].tolist())]
+        else:
+            rescued = [s == TRACKED for s in a.state]
+        a.stage(rescued, [not h for h in frame.high], False, c.low_match_iou)
     # Step 4: label flicker, same box, other class, the track found nothing of its own.
-    m3 = (np.empty(0, np.int64), np.empty(0, np.int64))
-    if p[RELABEL_IOU] <= 1.0 and gated:
-        raw = padded_iou(xywh_to_xyxy(mean), boxes, np.zeros((len(mean), 2)))
-        strict = np.where(raw >= p[RELABEL_IOU], raw, 0.0)
-        m3 = _stage(state == TRACKED, high, strict, p[RELABEL_IOU], matched, free_det)
+    relabelled = _relabel_stage(F, a) if c.relabel_iou <= 1.0 and gated else []
     # Step 5: tentative tracks take what is left, high-score first, then the rest.
-    tentative = state == TENTATIVE
-    m4 = _stage(tentative, high, sim, p[TENTATIVE_MATCH_IOU], matched, free_det)
-    m5 = _stage(tentative, free_det, iou, p[LOW_MATCH_IOU], matched, free_det)
-    # Step 6: apply the matches.
-    rows = np.concatenate((m1[0], m2[0], m3[0], m4[0], m5[0]))
-    cols = np.concatenate((m1[1], m2[1], m3[1], m4[1], m5[1]))
-    if len(rows):
-        _apply(t, rows, cols, boxes, scores, det_col, stamp_ns, p, q)
-        if len(m3[0]):
-            _relabel(t, m3[0], class_of_col)
-    # Step 7: lost, confirmed, dropped.
-    t, next_id, confirmed = _settle(t, tentative, matched, stamp_ns, prev_ns, updates, next_id, p)
+    if a.left():
+        tentative = [not x for x in a.confirmed]
+        a.stage(tentative, frame.high, True, c.tentative_match_iou)
+        a.stage(tentative, [True] * len(frame.free), False, c.low_match_iou)
+    return a, relabelled
+
+
+def _relabel_stage(F: np.ndarray, a: Association) -> list[int]:
+    """Tracked tracks left over may take a high-score box of another class that they cover
+    almost exactly (IoU >= relabel_iou, unbuffered, any class)."""
+    frame, state, matched = a.frame, a.state, a.matched
+    if all(matched[r] or state[r] != TRACKED for r in range(len(state))):
+        return []
+    if not any(h and f for h, f in zip(frame.high, frame.free)):
+        return []
+    raw = frame.overlaps(track_boxes(F), None)
+    r, d = np.nonzero(raw >= a.p.c.relabel_iou)
+    strict = [(i, j, v, v) for i, j, v in zip(r.tolist(), d.tolist(), raw[r, d].tolist())]
+    return a.stage([x == TRACKED for x in state], frame.high, False, a.p.c.relabel_iou, strict)
+
+
+def apply(
+    F: np.ndarray, Z: np.ndarray, rows: np.ndarray, cols: np.ndarray, frame: Frame, stamp: int, p: Params
+) -> None:
+    """Step 6: each matched track takes its detection (Kalman update, hits, scores, votes)."""
+    c = p.c
+    f, i = F[rows], Z[rows]
+    boxes, sc = frame.boxes[cols], frame.scores[cols]
+    kalman.update_packed(f, boxes, p.noise)
+    np.minimum(i[:, STATE], TRACKED, out=i[:, STATE])  # lost -> tracked, tentative stays
+    i[:, HITS] += 1
+    i[:, LAST] = stamp
+    f[:, SCORE] = sc
+    np.maximum(f[:, PEAK], sc, out=f[:, PEAK])
+    f[:, SUM] += sc
+    strong = i[:, STRONG]
+    i[:, STRONG] = np.where(strong > 0, strong + (sc >= c.track_high), sc >= c.new_track)
+    f[:, DET : DET + 4] = boxes
+    labels = frame.class_ids[cols]
+    same = labels == i[:, CLS]
+    f[:, VOTES] += same
+    F[rows], Z[rows] = f, i
+    if np.count_nonzero(same) < len(same):  # only the relabel stage matches across classes
+        for r, k in zip(rows[~same].tolist(), labels[~same].tolist()):
+            _vote(F[r], Z[r], k)
+
+
+def _vote(f: np.ndarray, i: np.ndarray, k: int) -> None:
+    """One vote for class ``k`` in a track's slots; a new label takes a free slot, or the
+    slot of the least-voted label other than the voted one."""
+    slots = i[VCLS:NI]
+    at = np.flatnonzero(slots == k)
+    if len(at):
+        f[VOTES + at[0]] += 1.0
+        return
+    free = np.flatnonzero(slots == NO_CLASS)
+    j = int(free[0]) if len(free) else 1 + int(np.argmin(f[VOTES + 1 : NF]))
+    slots[j], f[VOTES + j] = k, 1.0
+
+
+def relabel(F: np.ndarray, Z: np.ndarray, rows: list[int], rank: dict[int, int]) -> None:
+    """After a cross-class match the majority vote may change; ties keep the current label,
+    then go to the label the tracker saw first (the order of the reference's vote columns)."""
+    for r in rows:
+        votes, slots = F[r, VOTES:NF].tolist(), Z[r, VCLS:NI].tolist()
+        votes[0] += 0.5
+        used = [j for j in range(VOTE_SLOTS) if slots[j] != NO_CLASS]
+        best = max(used, key=lambda j: (votes[j], -rank.get(slots[j], 1 << 62)))
+        if best:  # the new label's votes go to slot 0
+            F[r, [VOTES, VOTES + best]] = F[r, [VOTES + best, VOTES]]
+            Z[r, [VCLS, VCLS + best]] = Z[r, [VCLS + best, VCLS]]
+            Z[r, CLS] = slots[best]
+
+
+def settle(F, Z, tentative, matched, stamp, prev, updates, next_id, p: Params):
+    """Step 7: tentative tracks are confirmed by a high score or by persistence, and die
+    when missed for longer than persist_gap_s. Returns (F, Z, next id, ids confirmed)."""
+    c = p.c
+    hits, last, strong = Z[:, HITS], Z[:, LAST], Z[:, STRONG]
+    # (one that scored new_track is ByteTrack's tentative track: its first miss ends it); a
+    # single missed update is always forgiven, whatever the rate
+    gap = (stamp - last <= p.persist_gap_ns) | (last >= prev)
+    keep = ~tentative | matched | (gap & (strong == 0))
+    promote = tentative & matched
+    if np.count_nonzero(promote):
+        persisted = hits >= c.persist_ratio * (updates - Z[:, BORN] + 1)
+        persisted &= (hits >= c.min_hits) & (stamp - Z[:, FIRST] >= p.persist_ns)
+        persisted &= F[:, SUM] >= c.persist_score * hits
+        promote &= (strong >= c.min_hits) | persisted
+    promote = np.flatnonzero(promote)
+    new_ids = np.arange(next_id, next_id + len(promote))
+    Z[promote, ID] = new_ids
+    Z[promote, STATE] = TRACKED
+    if np.count_nonzero(keep) < len(keep):
+        F, Z = F[keep], Z[keep]
+    return F, Z, next_id + len(promote), new_ids
+
+
+def born(F, Z, frame: Frame, new: np.ndarray, stamp: int, updates: int, p: Params):
+    """Step 8: tentative tracks from the detections nobody took."""
+    n, boxes, scores = len(new), frame.boxes[new], frame.scores[new]
+    f, i = np.zeros((n, NF)), np.empty((n, NI), np.int64)
+    kalman.initiate_packed(f, boxes, p.noise)
+    f[:, SCORE : SUM + 1] = scores[:, None]
+    f[:, DET : DET + 4] = boxes
+    f[:, VOTES] = 1.0
+    i[:] = (-1, TENTATIVE, 1, stamp, stamp, 0, 0, updates) + (NO_CLASS,) * VOTE_SLOTS
+    i[:, STRONG] = scores >= p.c.new_track
+    i[:, CLS] = i[:, VCLS] = frame.class_ids[new]
+    return np.concatenate((F, f)), np.concatenate((Z, i))
+
+
+def report(F, Z, stamp: int, p: Params):
+    """Step 9: the rows to report. A lost track on top of a tracked one is a duplicate and
+    the one followed for less time goes (ByteTrack's remove_duplicate_stracks); a confirmed
+    track missed for at most coast_s is still reported while a tracked box covers coast_ioa
+    of it (an occlusion, not a departure). Returns (F, Z, ids dropped, rows)."""
+    dropped = _NONE
+    while True:
+        state = Z[:, STATE]
+        lost_mask = state == LOST
+        if not np.count_nonzero(lost_mask):
+            return F, Z, dropped, np.flatnonzero(state == TRACKED)
+        lost, tracked = np.flatnonzero(lost_mask), np.flatnonzero(state == TRACKED)
+        coast = lost_mask & (stamp - Z[:, LAST] <= p.coast_ns)
+        if not len(tracked):
+            return F, Z, dropped, np.flatnonzero(coast) if p.c.coast_ioa <= 0 else _NONE
+        boxes = track_boxes(F)
+        iou, cover = iou_and_ioa(boxes[lost], boxes[tracked])
+        li, ti = np.nonzero(iou > p.c.duplicate_iou)
+        if not len(li):
+            if p.c.coast_ioa > 0:
+                coast[lost[cover.max(axis=1) < p.c.coast_ioa]] = False
+            return F, Z, dropped, np.flatnonzero((state == TRACKED) | coast)
+        lo, tr = lost[li], tracked[ti]  # rare: drop, then look again
+        age = stamp - Z[:, FIRST]
+        drop = np.zeros(len(F), bool)
+        drop[np.where(age[tr] < age[lo], tr, lo)] = True
+        dropped = np.concatenate((dropped, Z[drop, ID]))
+        F, Z = F[~drop], Z[~drop]
+
+
+def step(F, Z, frame: Frame, stamp: int, prev: int, updates: int, next_id: int, p: Params, gated: bool, rank):
+    """One update: valid detections (``valid``) in ``frame`` at ``stamp``, the previous stamp
+    ``prev``.
+
+    Returns (F, Z, next id, ids confirmed, confirmed ids removed, rows to report, their boxes).
+    """
+    # Step 1: predict to this stamp (out-of-order or repeated: nothing moves); expire lost
+    # tracks before association so a stale track is never revived.
+    removed = _NONE
+    if len(F):
+        kalman.predict_packed(F, max(stamp - prev, 0) / 1e9, p.noise)
+        expired = Z[:, STATE] == LOST
+        if np.count_nonzero(expired):
+            expired &= stamp - Z[:, LAST] > p.lost_buffer_ns
+            removed = Z[expired, ID]
+            if len(removed):
+                F, Z = F[~expired], Z[~expired]
+    a, relabelled = associate(F, Z, frame, p, gated, rank)
+    tentative = Z[:, STATE] == TENTATIVE
+    matched = np.array(a.matched, bool)
+    # Step 6: every confirmed track is lost, then the matched ones take their detections.
+    Z[~tentative, STATE] = LOST
+    if a.rows:
+        apply(F, Z, np.array(a.rows), np.array(a.cols), frame, stamp, p)
+        if relabelled:
+            relabel(F, Z, relabelled, rank)
+    # Step 7: confirmed, dropped.
+    confirmed = _NONE
+    if np.count_nonzero(tentative):
+        F, Z, next_id, confirmed = settle(F, Z, tentative, matched, stamp, prev, updates, next_id, p)
     # Step 8: new tentative tracks; confirmed on sight with min_hits 1 if they score new_track.
-    new = np.nonzero(free_det & (scores >= min(p[PERSIST_SCORE], p[NEW_TRACK])))[0]
+    new = np.flatnonzero(np.array(frame.free, bool) & (frame.scores >= p.born_score))
     if len(new):
-        t = _born(t, boxes[new], scores[new], class_ids[new], det_col[new], stamp_ns, updates, p, q)
-        if p[MIN_HITS] <= 1:
-            fresh = np.nonzero((t[2] == -1) & (t[10] > 0))[0]
+        F, Z = born(F, Z, frame, new, stamp, updates, p)
+        if p.c.min_hits <= 1:
+            fresh = np.flatnonzero((Z[:, ID] == -1) & (Z[:, STRONG] > 0))
             ids = np.arange(next_id, next_id + len(fresh))
-            t[2][fresh], t[3][fresh] = ids, TRACKED
+            Z[fresh, ID], Z[fresh, STATE] = ids, TRACKED
             next_id += len(fresh)
             confirmed = np.concatenate((confirmed, ids))
     # Step 9: what to report.
-    t, dropped, rows, box = _report(t, stamp_ns, p)
-    report = (t[2][rows], t[13][rows], t[7][rows], box, t[0][rows, 4:6], t[5][rows], t[4][rows], t[3][rows])
-    return t, next_id, confirmed, np.concatenate((removed, dropped)), report
+    F, Z, dropped, rows = report(F, Z, stamp, p)
+    f, i = F[rows], Z[rows]
+    box = track_boxes(f)
+    if p.c.output_box == "detection":
+        on = i[:, STATE] == TRACKED
+        box[on] = f[on, DET : DET + 4]
+    return F, Z, next_id, confirmed, np.concatenate((removed, dropped)), f, i, box

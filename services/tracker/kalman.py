@@ -14,9 +14,10 @@ Noise is stated per second, so the filter behaves the same at any frame rate:
   shape, not only their motion);
 * measurement noise ``(meas_std * size)^2`` is per detection, not per time.
 
-The ``*_rows`` kernels are compiled (numba) and take the noise as ``NoiseModel.vector()``;
-the tracker's update step calls them directly. ``initiate``, ``predict`` and ``update``
-take a ``NoiseModel`` instead, for the tests that check the kernels against the 8x8 filter.
+The ``*_rows`` functions work in place on the tracker's arrays, batched over rows (numpy,
+no loop per track) and take the noise as ``NoiseModel.vector()``; the tracker's update
+step calls them directly. ``initiate``, ``predict`` and ``update`` take a ``NoiseModel``
+instead, for the tests that check them against the 8x8 filter.
 """
 
 from __future__ import annotations
@@ -24,7 +25,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
 __all__ = ["NoiseModel", "initiate", "initiate_rows", "predict", "predict_rows", "update", "update_rows"]
 
@@ -45,67 +45,110 @@ class NoiseModel:
         return np.array([self.meas_std, self.accel_std, self.pos_walk_std, self.init_pos_std, self.init_vel_std])
 
 
-@njit(cache=True, nogil=True)
 def initiate_rows(boxes: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Mean (n, 8) at rest and covariance blocks (n, 3, 4) for new tracks from x1y1x2y2 boxes."""
     n = len(boxes)
     mean, P = np.zeros((n, 8)), np.zeros((n, 3, 4))
-    for i in range(n):
-        w, h = boxes[i, 2] - boxes[i, 0], boxes[i, 3] - boxes[i, 1]
-        mean[i, 0], mean[i, 1], mean[i, 2], mean[i, 3] = boxes[i, 0] + w / 2, boxes[i, 1] + h / 2, w, h
-        for k in range(4):
-            size = w if k % 2 == 0 else h  # x and width scale with the width, y and height with the height
-            P[i, 0, k] = (q[INIT_POS] * size) ** 2
-            P[i, 2, k] = (q[INIT_VEL] * size) ** 2
+    wh = boxes[:, 2:4] - boxes[:, 0:2]
+    mean[:, 0:2] = boxes[:, 0:2] + wh / 2
+    mean[:, 2:4] = wh
+    size = wh[:, [0, 1, 0, 1]]  # x and width scale with the width, y and height with the height
+    P[:, 0] = np.square(q[INIT_POS] * size)
+    P[:, 2] = np.square(q[INIT_VEL] * size)
     return mean, P
 
 
-@njit(cache=True, nogil=True)
 def predict_rows(mean: np.ndarray, P: np.ndarray, dt: float, q: np.ndarray) -> None:
     """Advance every row by ``dt`` seconds, in place (nothing moves for dt <= 0)."""
+    if dt <= 0 or not len(mean):
+        return
+    a2 = q[ACCEL] ** 2
+    add_pp = a2 * dt**3 / 3 + q[WALK] ** 2 * dt
+    add_pv, add_vv = a2 * dt**2 / 2, a2 * dt
+    size2 = np.square(mean[:, [2, 3, 2, 3]])  # the noise scales with the size before the move
+    mean[:, 0:4] += dt * mean[:, 4:8]
+    pp, pv, vv = P[:, 0], P[:, 1], P[:, 2]
+    dt_vv = dt * vv
+    pp += dt * (2.0 * pv + dt_vv)
+    pp += add_pp * size2
+    pv += dt_vv
+    pv += add_pv * size2
+    vv += add_vv * size2
+    np.maximum(mean[:, 2:4], 1.0, out=mean[:, 2:4])  # a shrinking lost box stays a box
+
+
+def update_rows(mean: np.ndarray, P: np.ndarray, rows: np.ndarray | None, boxes: np.ndarray, q: np.ndarray) -> None:
+    """Correct track ``rows[i]`` with the x1y1x2y2 detection ``boxes[i]``, in place (each row
+    at most once); ``rows=None``: row i with ``boxes[i]``, every row."""
+    m, Pm = (mean, P) if rows is None else (mean[rows], P[rows])
+    pp, pv, vv = Pm[:, 0], Pm[:, 1], Pm[:, 2]
+    wh = boxes[:, 2:4] - boxes[:, 0:2]
+    innov = np.concatenate((boxes[:, 0:2] + wh / 2, wh), axis=1)
+    s = pp + q[MEAS] ** 2 * np.square(m[:, [2, 3, 2, 3]])  # measurement noise scales with the prior size
+    kp, kv = pp / s, pv / s
+    innov -= m[:, 0:4]
+    m[:, 0:4] += kp * innov
+    m[:, 4:8] += kv * innov
+    vv -= kv * pv
+    keep = 1.0 - kp
+    pv *= keep
+    pp *= keep
+    if rows is not None:
+        mean[rows], P[rows] = m, Pm
+
+
+# -- the packed layout: a row's first 20 columns are its mean (8) and its P blocks (pp, pv,
+# vv: 4 each), as the tracker keeps them (byte_update.py); one array, fewer numpy calls.
+def initiate_packed(out: np.ndarray, boxes: np.ndarray, q: np.ndarray) -> None:
+    """``initiate_rows`` into rows ``out`` (zeros) of the packed layout."""
+    wh = boxes[:, 2:4] - boxes[:, 0:2]
+    out[:, 0:2] = boxes[:, 0:2] + wh / 2
+    out[:, 2:4] = wh
+    size = wh[:, [0, 1, 0, 1]]
+    out[:, 8:12] = np.square(q[INIT_POS] * size)
+    out[:, 16:20] = np.square(q[INIT_VEL] * size)
+
+
+def predict_packed(F: np.ndarray, dt: float, q: np.ndarray) -> None:
+    """``predict_rows`` on the packed layout, in place."""
     if dt <= 0:
         return
     a2 = q[ACCEL] ** 2
     add_pp = a2 * dt**3 / 3 + q[WALK] ** 2 * dt
     add_pv, add_vv = a2 * dt**2 / 2, a2 * dt
-    for i in range(len(mean)):
-        w, h = mean[i, 2], mean[i, 3]  # the noise scales with the size before the move
-        for k in range(4):
-            size2 = (w if k % 2 == 0 else h) ** 2
-            mean[i, k] += dt * mean[i, 4 + k]
-            pp, pv, vv = P[i, 0, k], P[i, 1, k], P[i, 2, k]
-            P[i, 0, k] = pp + dt * (2.0 * pv + dt * vv) + add_pp * size2
-            P[i, 1, k] = pv + dt * vv + add_pv * size2
-            P[i, 2, k] = vv + add_vv * size2
-        mean[i, 2] = max(mean[i, 2], 1.0)  # a shrinking lost box stays a box
-        mean[i, 3] = max(mean[i, 3], 1.0)
+    size2 = np.square(F[:, [2, 3, 2, 3]])  # the noise scales with the size before the move
+    F[:, 0:4] += dt * F[:, 4:8]
+    pp, pv, vv = F[:, 8:12], F[:, 12:16], F[:, 16:20]
+    dt_vv = dt * vv
+    pp += dt * (2.0 * pv + dt_vv)
+    pp += add_pp * size2
+    pv += dt_vv
+    pv += add_pv * size2
+    vv += add_vv * size2
+    np.maximum(F[:, 2:4], 1.0, out=F[:, 2:4])  # a shrinking lost box stays a box
 
 
-@njit(cache=True, nogil=True)
-def update_rows(mean: np.ndarray, P: np.ndarray, rows: np.ndarray, boxes: np.ndarray, q: np.ndarray) -> None:
-    """Correct track ``rows[i]`` with the x1y1x2y2 detection ``boxes[i]``, in place."""
-    m2 = q[MEAS] ** 2
-    for r in range(len(rows)):
-        i = rows[r]
-        w, h = boxes[r, 2] - boxes[r, 0], boxes[r, 3] - boxes[r, 1]
-        z = (boxes[r, 0] + w / 2, boxes[r, 1] + h / 2, w, h)
-        sw, sh = mean[i, 2], mean[i, 3]  # the measurement noise scales with the prior size
-        for k in range(4):
-            size = sw if k % 2 == 0 else sh
-            pp, pv, vv = P[i, 0, k], P[i, 1, k], P[i, 2, k]
-            s = pp + m2 * size**2
-            kp, kv = pp / s, pv / s
-            innov = z[k] - mean[i, k]
-            mean[i, k] += kp * innov
-            mean[i, 4 + k] += kv * innov
-            P[i, 2, k] = vv - kv * pv
-            P[i, 1, k] = pv * (1.0 - kp)
-            P[i, 0, k] = pp * (1.0 - kp)
+def update_packed(F: np.ndarray, boxes: np.ndarray, q: np.ndarray) -> None:
+    """``update_rows`` on the packed layout, row i with ``boxes[i]``, in place."""
+    pp, pv, vv = F[:, 8:12], F[:, 12:16], F[:, 16:20]
+    wh = boxes[:, 2:4] - boxes[:, 0:2]
+    innov = np.concatenate((boxes[:, 0:2] + wh / 2, wh), axis=1)
+    innov -= F[:, 0:4]
+    s = np.square(F[:, [2, 3, 2, 3]])  # measurement noise scales with the prior size
+    s *= q[MEAS] ** 2
+    s += pp
+    kp, kv = pp / s, pv / s
+    F[:, 0:4] += kp * innov
+    F[:, 4:8] += kv * innov
+    vv -= kv * pv
+    keep = 1.0 - kp
+    pv *= keep
+    pp *= keep
 
 
 def initiate(boxes: np.ndarray, noise: NoiseModel) -> tuple[np.ndarray, np.ndarray]:
     """Mean (n, 8) at rest and covariance blocks (n, 3, 4) for new tracks from x1y1x2y2 boxes."""
-    return initiate_rows(np.ascontiguousarray(boxes, np.float64), noise.vector())
+    return initiate_rows(np.asarray(boxes, np.float64).reshape(-1, 4), noise.vector())
 
 
 def predict(mean: np.ndarray, P: np.ndarray, dt: float, noise: NoiseModel) -> None:
@@ -115,4 +158,4 @@ def predict(mean: np.ndarray, P: np.ndarray, dt: float, noise: NoiseModel) -> No
 
 def update(mean: np.ndarray, P: np.ndarray, rows: np.ndarray, boxes: np.ndarray, noise: NoiseModel) -> None:
     """Correct ``rows`` with their matched x1y1x2y2 detections, in place."""
-    update_rows(mean, P, np.asarray(rows, np.int64), np.ascontiguousarray(boxes, np.float64), noise.vector())
+    update_rows(mean, P, np.asarray(rows, np.int64), np.asarray(boxes, np.float64).reshape(-1, 4), noise.vector())

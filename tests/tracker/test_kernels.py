@@ -1,9 +1,9 @@
 """The tracker's numeric kernels against textbook references written out in full.
 
 kalman.py keeps P as its 2x2 blocks per coordinate, and matching.py has its own IoU and
-optimal assignment, all compiled with numba; these check them against the plain 8x8 Kalman
-filter, a per-pair IoU loop and scipy's linear_sum_assignment (with its optimum written out
-as a brute force over permutations where that is small enough).
+its thresholded assignment over candidate pairs (scipy's solver inside); these check them
+against the plain 8x8 Kalman filter, a per-pair IoU loop and scipy's linear_sum_assignment
+(with its optimum written out as a brute force over permutations where that is small enough).
 """
 
 from __future__ import annotations
