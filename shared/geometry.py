@@ -51,6 +51,9 @@ class Intrinsics:
             )
         if not (self.fx > 0 and self.fy > 0 and self.width > 0 and self.height > 0):
             raise ValueError("fx, fy, width and height must be > 0")
+        problem = _implausible(self)
+        if problem:
+            raise ValueError(problem)
 
     @classmethod
     def of(cls, info) -> Intrinsics:
@@ -92,6 +95,38 @@ class Intrinsics:
             self.distortion_model,
             self.d,
         )
+
+
+MAX_SIDE_PX = 65535
+"""The largest image side (as sensor_msgs/Image's uint32 allows more, no sensor has it)."""
+FOCAL_RANGE = (0.01, 1000.0)
+"""fx and fy, as multiples of the image's larger side: from about 178 degrees of view down to
+0.06 degrees. A focal length outside it is not a lens but a forged or corrupt value (1e-320
+made every position infinite)."""
+MAX_DISTORTION = 1e4
+"""The largest distortion coefficient magnitude taken (real lenses: well under 100)."""
+
+
+def _implausible(intr: Intrinsics) -> str | None:
+    """Why ``intr`` cannot be a real camera's, or None: every number finite, the focal lengths
+    within FOCAL_RANGE of the image size, the principal point within an image's size of it,
+    and the distortion coefficients bounded."""
+    w, h = intr.width, intr.height
+    if w > MAX_SIDE_PX or h > MAX_SIDE_PX:
+        return f"image size {w}x{h} is over {MAX_SIDE_PX} pixels a side"
+    numbers = (intr.fx, intr.fy, intr.cx, intr.cy, *intr.d)
+    if not all(math.isfinite(v) for v in numbers):
+        return "intrinsics must be finite numbers"
+    side = max(w, h)
+    lo, hi = FOCAL_RANGE[0] * side, FOCAL_RANGE[1] * side
+    for name, f in (("fx", intr.fx), ("fy", intr.fy)):
+        if not lo <= f <= hi:
+            return f"{name} = {f:g} is not a focal length for a {w}x{h} image ({lo:g} to {hi:g} pixels)"
+    if not (-w <= intr.cx <= 2 * w and -h <= intr.cy <= 2 * h):
+        return f"principal point ({intr.cx:g}, {intr.cy:g}) is far outside the {w}x{h} image"
+    if any(abs(v) > MAX_DISTORTION for v in intr.d):
+        return f"distortion coefficients must be within +-{MAX_DISTORTION:g}"
+    return None
 
 
 _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT, 20, 0.0)
@@ -145,6 +180,7 @@ def box_depths(
     index = lattice[:, 1, :, None] * w + lattice[:, 0, None, :]  # (n, grid, grid) flat pixel index
     # Work in the image's own units (uint16 sorts fast); metres only at the end.
     raw = np.ravel(depth)[index.reshape(n, -1)]
+    sentinel: int | np.float32
     if raw.dtype.kind in "ui":
         sentinel = np.iinfo(raw.dtype).max
         valid = (raw >= max(1, math.ceil(min_m / scale_m))) & (raw <= math.floor(max_m / scale_m))
@@ -214,6 +250,10 @@ def rotation_matrix(q) -> np.ndarray:
     )
 
 
+MAX_TRANSLATION_M = 1e6
+"""The farthest a camera's optical frame is placed from its base frame (1000 km)."""
+
+
 @dataclass(frozen=True)
 class StaticTransform:
     """The pose of ``child_frame`` (the camera's optical frame) in ``parent_frame``.
@@ -233,6 +273,10 @@ class StaticTransform:
             raise ValueError("a transform needs 3 translation values and a non-zero quaternion")
         if not all(math.isfinite(v) for v in (*self.translation, *self.rotation)):
             raise ValueError("a transform must be finite")
+        if norm < 1e-6 or max(abs(v) for v in self.translation) > MAX_TRANSLATION_M:
+            raise ValueError(
+                f"a transform needs a quaternion of non-vanishing norm and a translation within {MAX_TRANSLATION_M:g} m"
+            )
         object.__setattr__(self, "rotation", tuple(float(v) / norm for v in self.rotation))
         object.__setattr__(self, "translation", tuple(float(v) for v in self.translation))
         object.__setattr__(self, "_matrix", rotation_matrix(self.rotation))
@@ -291,10 +335,15 @@ def localize(
 ) -> Localized:
     """Every box of a frame to a 3D position and metric size, in the base frame of ``transform``
     (or the optical frame without one). ``depth`` must be aligned to the image ``intr``
-    describes; ``depth_options`` go to ``box_depths``."""
+    describes; ``depth_options`` go to ``box_depths``. ``valid`` rows are finite throughout;
+    ValueError for a depth scale that is not finite and positive."""
+    if not (math.isfinite(scale_m) and 0 < scale_m <= 1000):
+        raise ValueError(f"depth scale {scale_m!r} m per unit is not physically possible")
     z, conf = box_depths(depth, boxes, scale_m=scale_m, **depth_options)
     centre, size = back_project(boxes, z, intr)
     frame = optical_frame
     if transform is not None:
         centre, frame = transform.apply(centre), transform.parent_frame
-    return Localized(centre, size, conf, np.isfinite(z), frame)
+    # Never a non-finite position or size: a row that is not finite throughout is not valid.
+    valid = np.isfinite(z) & np.isfinite(centre).all(axis=1) & np.isfinite(size).all(axis=1)
+    return Localized(centre, size, conf, valid, frame)

@@ -137,3 +137,52 @@ def test_intrinsics_scale_with_the_image_and_reject_nonsense():
         Intrinsics(640, 480, 500, 500, 320, 240, "fisheye_magic")
     with pytest.raises(ValueError):
         Intrinsics(640, 480, 0, 500, 320, 240)
+
+
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("fx", 1e-320),  # the forged CameraInfo of issue 26: every position came out infinite
+        ("fx", float("nan")),
+        ("fy", float("inf")),
+        ("fy", 1e9),
+        ("cx", 1e7),
+        ("cy", float("nan")),
+        ("d", (1e9, 0.0, 0.0, 0.0, 0.0)),
+        ("d", (float("nan"), 0.0, 0.0, 0.0, 0.0)),
+    ],
+)
+def test_intrinsics_that_no_camera_has_are_refused(field, value):
+    fields = dict(width=640, height=480, fx=525.0, fy=525.0, cx=319.5, cy=239.5, distortion_model="plumb_bob")
+    fields[field] = value
+    with pytest.raises(ValueError, match="focal length|finite|principal point|distortion|must be > 0"):
+        Intrinsics(**fields)
+
+
+def test_plausible_extremes_are_taken():
+    Intrinsics(16, 16, 0.5, 0.5, 7.5, 7.5)  # a fisheye-like 172 degrees on a tiny image
+    Intrinsics(4096, 3072, 40000.0, 40000.0, 2047.5, 1535.5)  # a long telephoto
+
+
+@pytest.mark.parametrize("translation", [(1e7, 0.0, 0.0), (0.0, float("inf"), 0.0)])
+def test_a_transform_off_the_map_is_refused(translation):
+    with pytest.raises(ValueError, match="transform"):
+        StaticTransform(translation, (0.0, 0.0, 0.0, 1.0))
+    with pytest.raises(ValueError, match="transform"):
+        StaticTransform((0.0, 0.0, 0.0), (1e-9, 0.0, 0.0, 0.0))
+
+
+@pytest.mark.parametrize("scale", [float("nan"), float("inf"), 0.0, -0.001])
+def test_a_depth_scale_that_is_not_physical_is_refused(scale):
+    depth = np.full((48, 64), 1000, np.uint16)
+    with pytest.raises(ValueError, match="depth scale"):
+        localize(np.array([[10.0, 10.0, 30.0, 40.0]]), depth, Intrinsics(64, 48, 50.0, 50.0, 32.0, 24.0), scale_m=scale)
+
+
+def test_localized_rows_are_finite_or_not_valid():
+    depth = np.full((48, 64), 2.0, np.float32)
+    depth[:, 32:] = np.inf  # no reading there: not valid, never an infinite position
+    boxes = np.array([[2.0, 2.0, 20.0, 40.0], [40.0, 2.0, 60.0, 40.0]])
+    loc = localize(boxes, depth, Intrinsics(64, 48, 50.0, 50.0, 32.0, 24.0))
+    assert loc.valid.tolist() == [True, False]
+    assert np.isfinite(loc.position_m[loc.valid]).all() and np.isfinite(loc.size_m[loc.valid]).all()
