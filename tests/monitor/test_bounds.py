@@ -9,6 +9,7 @@ import urllib.error
 import urllib.request
 from pathlib import Path
 
+import msgspec
 import zenoh
 
 from services.monitor.limits import BoundedMap
@@ -87,7 +88,7 @@ def _flood(session: zenoh.Session, keys: Keys, round_: int) -> None:
         session.put(key, m.encode(msg), encoding=zenoh.Encoding(type(msg).wire_encoding()))
 
     for i, cam in enumerate(cams):
-        session.put(keys.header(cam), m.encode(m.FrameHeader(seq=i, stamp_ns=i)))
+        session.put(keys.header(cam), msgspec.msgpack.encode(m.FrameHeader(seq=i, stamp_ns=i)))  # as a camera sends it
         put(keys.detections(cam), samples.detections([], camera_id=cam, seq=i))
         put(keys.events(cam), samples.event("new", i, camera_id=cam, tracker=f"spam{round_}#1", event_id=i))
     tracker = {f"tracked.{c}": 1 for c in cams} | {f"unique.{c}.person": 1 for c in cams}
