@@ -89,7 +89,19 @@ def run(quick: bool = False) -> list[Row]:
     try:
         recorder = ManagedProcess(
             "record",
-            visionmesh("record", str(out), "vm/cam0/**", "--images", "jpeg", "--instance", "rec", "-l", door, *common),
+            visionmesh(
+                "record",
+                str(out),
+                "vm/cam0/**",
+                "--images",
+                "jpeg",
+                "--exact",
+                "--instance",
+                "rec",
+                "-l",
+                door,
+                *common,
+            ),
             tmp,
         )
         procs.append(recorder)
@@ -127,7 +139,7 @@ def run(quick: bool = False) -> list[Row]:
             time.sleep(1.0)
             rec_stats = _stats(session, "tool", "rec")
         recorder.popen.send_signal(signal.SIGINT)
-        recorder.wait(15)
+        recorder_exit = recorder.wait(15)  # 1 when it dropped anything
         recorded = _frames_in(out)
         time.sleep(1.0)
         received = json.loads((tmp / "seqs.json").read_text())
@@ -158,7 +170,8 @@ def run(quick: bool = False) -> list[Row]:
             "frames",
             "= anchor, 0 dropped",
             len(recorded) >= len(received) and dropped == 0,
-            note=f"load {os.getloadavg()[0]:.1f}; camera published {frames}; recorder queue dropped {dropped};"
+            note=f"load {os.getloadavg()[0]:.1f}; camera published {frames}; recorder queue dropped {dropped}"
+            f" (exit {recorder_exit});"
             f" missing in the file"
             f" {sorted(set(range(frames)) - set(recorded))[:8]}, at the bare subscriber"
             f" {sorted(set(range(frames)) - set(received))[:8]}",

@@ -160,6 +160,8 @@ class Mirror:
         self.foreign = 0
         """Messages that are no visionmesh message: kept only on exact channels."""
         self.evicted = 0
+        self.frame_runs: OrderedDict[tuple[str, str], list[int]] = OrderedDict()
+        """(camera, camera run) -> [first seq, last seq, frames seen]: what never came is ``missed``."""
         self._handlers: dict[type, Callable] = {
             m.Frame: self._on_frame,
             m.DepthFrame: self._on_depth,
@@ -226,6 +228,8 @@ class Mirror:
             self.undecodable += 1
             self._log_exact(key, EXACT_ENCODING, {META_ENCODING: encoding}, payload, recv_ns)
             return
+        if msg_type is m.Frame:
+            self._count_frame(msg)
         if msg_type in (m.Frame, m.DepthFrame) and self.images == "none":
             return
         if msg_type is m.Frame:
@@ -236,6 +240,19 @@ class Mirror:
         handler = self._handlers.get(msg_type)
         if handler is not None:
             handler(msg, recv_ns)
+
+    @property
+    def missed(self) -> int:
+        """Frames of the seen camera runs that never reached us (seq gaps: lost before the queue)."""
+        return sum(last - first + 1 - seen for first, last, seen in self.frame_runs.values() if seen)
+
+    def _count_frame(self, frame: m.Frame) -> None:
+        run = self.frame_runs.setdefault((frame.camera_id, frame.stream), [frame.seq, frame.seq, 0])
+        self.frame_runs.move_to_end((frame.camera_id, frame.stream))
+        run[0], run[1], run[2] = min(run[0], frame.seq), max(run[1], frame.seq), run[2] + 1
+        if len(self.frame_runs) > MAX_CAMERAS:
+            self.frame_runs.popitem(last=False)
+            self.evicted += 1
 
     def _on_frame(self, frame: m.Frame, recv_ns: int) -> None:
         topic = f"/{frame.camera_id}/image_raw" + ("/compressed" if frame.encoding == "jpeg" else "")

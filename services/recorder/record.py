@@ -33,9 +33,11 @@ from msgspec import Meta
 from services.recorder.bag_metadata import write_bag_metadata
 from services.recorder.convert import Images, Mirror, file_metadata
 from services.recorder.tap import Tap
+from shared import messages as m
 from shared.service import Service, serve
 from shared.settings import CommonSettings, UsageError, add_flags, load
 
+FRAME_ENCODING = m.Frame.wire_encoding()
 COMPRESSION = {"zstd": MCAPCompression.Zstd, "lz4": MCAPCompression.Lz4, "none": None}
 
 
@@ -71,7 +73,10 @@ class RecordSettings(CommonSettings, kw_only=True, forbid_unknown_fields=True):
     chunk_kb: Annotated[int, Meta(description="MCAP chunk size: what a crash can lose at most", ge=16)] = 1024
     queue: Annotated[
         int, Meta(description="messages waiting for the writer before new ones are dropped (counted)", ge=1)
-    ] = 512
+    ] = 4096
+    queue_mb: Annotated[
+        float, Meta(description="MB of messages waiting for the writer before new ones are dropped (counted)", gt=0)
+    ] = 512.0
     ros_distro: Annotated[
         Literal["humble", "jazzy", "kilted", "rolling"], Meta(description="ROS 2 message definitions")
     ] = "jazzy"
@@ -167,7 +172,30 @@ class Recorder:
         filters = s.keys or [f"{s.prefix}/**"]
         self.svc.info.update(keys=",".join(filters))
         self._announce_file()
-        self.tap = Tap(self.svc, filters, self._write, s.queue, idle=self._housekeeping)
+        self._finished: int | None = None
+        self.dropped_frames = 0
+        """Of the dropped messages, frames: their seqs are gaps the recorder made itself."""
+        self.tap = Tap(
+            self.svc,
+            filters,
+            self._write,
+            s.queue,
+            idle=self._housekeeping,
+            queue_bytes=int(s.queue_mb * 1e6),
+            on_drop=self._on_drop,
+        )
+
+    def _on_drop(self, sample: zenoh.Sample) -> None:
+        """Said at once and again while it goes on: a recording that drops is incomplete."""
+        dropped = self.svc.counters["dropped"]
+        if str(sample.encoding) == FRAME_ENCODING:
+            self.dropped_frames += 1
+        self.svc.info["dropped"] = f"{dropped} messages dropped: the writer's queue was full"
+        self.svc.warn.warning(
+            "dropped",
+            f"DROPPING: the writer's queue is full ({self.s.queue} messages / {self.s.queue_mb:g} MB);"
+            f" {dropped} messages dropped so far, the recording is incomplete",
+        )
 
     def _announce_file(self) -> None:
         self.svc.info.update(output=str(self.files.paths[-1].resolve()), output_start_ns=str(self.files.start_ns))
@@ -180,6 +208,10 @@ class Recorder:
         self.mirror.handle(key, encoding, payload, recv_ns)
         self.svc.counters["written"] += 1
         self.svc.counters["channel_messages"] += self.mirror.logged - before
+        missed = max(0, self.mirror.missed - self.dropped_frames)  # lost before reaching us
+        if missed != self.svc.counters.get("frames_missed", 0):
+            self.svc.counters["frames_missed"] = missed
+            self.svc.info["frames_missed"] = f"{missed} frames never arrived (seq gaps)"
         self._housekeeping()
 
     def _housekeeping(self) -> None:
@@ -203,15 +235,40 @@ class Recorder:
             if self.s.max_size and self.svc.gauges.get("mb", 0.0) >= self.s.max_size:
                 self.svc.log.info("reached --max-size %g MB", self.s.max_size)
                 break
-        return 0
+        return self.finish()
+
+    def finish(self) -> int:
+        """Write what is queued, finish the files, say what was lost: exit 1 if anything was."""
+        if self._finished is not None:
+            return self._finished
+        self.tap.close()
+        try:
+            bag = self.files.close()
+            if bag is not None:
+                self.svc.log.info("wrote %s", bag)
+        except (OSError, ValueError) as exc:
+            self.svc.log.warning("cannot write the bag folder's metadata.yaml: %s", exc)
+        c = self.svc.counters
+        files = ", ".join(map(str, self.files.paths))
+        dropped, missed = c["dropped"], c.get("frames_missed", 0)
+        if dropped or missed:
+            self.svc.log.error(
+                "recorded %d of %d messages to %s: %d DROPPED (writer queue full: raise --queue/--queue-mb),"
+                " %d frames never arrived: the recording is incomplete",
+                c["written"],
+                c["received"],
+                files,
+                dropped,
+                missed,
+            )
+            self._finished = 1
+        else:
+            self.svc.log.info("recorded %d messages (0 dropped) to %s", c["written"], files)
+            self._finished = 0
+        return self._finished
 
     def close(self) -> None:
-        self.tap.close()
-        self.files.close()
-        c = self.svc.counters
-        self.svc.log.info(
-            "recorded %d messages (%d dropped) to %s", c["written"], c["dropped"], ", ".join(map(str, self.files.paths))
-        )
+        self.finish()
         self.svc.close()
 
 

@@ -13,6 +13,7 @@ from mcap.reader import make_reader
 
 from services.monitor.events_log import EventsLog, RecordingPointer
 from shared import messages as m
+from shared import rosmsg
 from tests import samples
 
 
@@ -85,9 +86,9 @@ def test_the_monitor_logs_where_each_event_is_in_the_recording(mesh, tmp_path):
     with open(out, "rb") as f:
         first_log_time = make_reader(f).get_summary().statistics.message_start_time
         f.seek(0)
-        recorded_ids = {
-            m.decode(msg.data, m.TrackEvent).event_id
-            for _, _, msg in make_reader(f).iter_messages(topics=["vm/cam0/events"])
+        recorded_ids = {  # the default recording's events: std_msgs/String, the event as JSON
+            json.loads(rosmsg.deserialize(msg.data, rosmsg.STRING).data)["event_id"]
+            for _, _, msg in make_reader(f).iter_messages(topics=["/cam0/events"])
         }
     assert pointed["recording"] == {
         "file": str(out.resolve()),
