@@ -9,7 +9,8 @@ Pure numpy (OpenCV only for undistorting points). Conventions are ROS's:
   OpenCV's order, ``plumb_bob`` (k1, k2, p1, p2, k3) or ``rational_polynomial``
   (k1, k2, p1, p2, k3, k4, k5, k6);
 * a static transform as ``tf2 static_transform_publisher``: the pose of the child (optical)
-  frame in the parent (base) frame, so ``p_base = R @ p_optical + t``.
+  frame in the parent (base) frame, so ``p_base = R @ p_optical + t``, written in its positional
+  order, ``x y z qx qy qz qw`` or ``x y z yaw pitch roll`` (``StaticTransform.parse``).
 
 Every function takes all the detections of a frame at once (arrays of N rows).
 """
@@ -250,6 +251,8 @@ def rotation_matrix(q) -> np.ndarray:
     )
 
 
+TRANSFORM_FORMS = "'x y z qx qy qz qw' or 'x y z yaw pitch roll' (radians), as tf2 static_transform_publisher"
+"""The two forms of a static transform, for help texts and messages."""
 MAX_TRANSLATION_M = 1e6
 """The farthest a camera's optical frame is placed from its base frame (1000 km)."""
 
@@ -285,18 +288,26 @@ class StaticTransform:
     def parse(
         cls, text: str, parent_frame: str = "base_link", child_frame: str = "camera_optical_frame"
     ) -> StaticTransform:
-        """``"x y z qx qy qz qw"`` (7 numbers) or ``"x y z roll pitch yaw"`` (6, radians),
-        the two forms of ``ros2 run tf2_ros static_transform_publisher``'s named arguments.
-        Commas may separate the numbers too. ValueError names the problem."""
+        """tf2's ``static_transform_publisher`` numbers, in its positional order:
+
+        * ``"x y z qx qy qz qw"`` (7 numbers): translation and quaternion;
+        * ``"x y z yaw pitch roll"`` (6, radians): yaw about Z, pitch about Y, roll about X,
+          R = Rz(yaw) Ry(pitch) Rx(roll), as ``tf2::Quaternion::setRPY(roll, pitch, yaw)``.
+
+        So ``ros2 run tf2_ros static_transform_publisher 0.1 0 1.2 -1.5708 0 -1.5708 base_link
+        cam_optical_frame`` pastes as ``"0.1 0 1.2 -1.5708 0 -1.5708"``. Commas may separate the
+        numbers too. ValueError names the problem."""
         try:
             values = [float(v) for v in text.replace(",", " ").split()]
         except ValueError:
             raise ValueError(f"bad transform {text!r}: expected numbers") from None
         if len(values) == 7:
-            return cls(tuple(values[:3]), tuple(values[3:]), parent_frame, child_frame)
+            x, y, z, qx, qy, qz, qw = values
+            return cls((x, y, z), (qx, qy, qz, qw), parent_frame, child_frame)
         if len(values) == 6:
-            return cls(tuple(values[:3]), quaternion_from_rpy(*values[3:]), parent_frame, child_frame)
-        raise ValueError(f"bad transform {text!r}: expected 'x y z qx qy qz qw' or 'x y z roll pitch yaw'")
+            x, y, z, yaw, pitch, roll = values
+            return cls((x, y, z), quaternion_from_rpy(roll, pitch, yaw), parent_frame, child_frame)
+        raise ValueError(f"bad transform {text!r}: expected {TRANSFORM_FORMS}")
 
     @property
     def matrix(self) -> np.ndarray:

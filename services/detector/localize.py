@@ -41,8 +41,8 @@ MAX_DEPTH_CAMERAS = 32
 
 
 def parse_extrinsics(values: list[str], base_frame: str) -> dict[str, StaticTransform]:
-    """``--extrinsics "[CAM=]x y z qx qy qz qw"`` (or ``x y z roll pitch yaw``), repeatable;
-    without ``CAM=`` for every camera (key ``*``)."""
+    """``--extrinsics "[CAM=]x y z qx qy qz qw"`` (or ``x y z yaw pitch roll``, tf2
+    static_transform_publisher's order), repeatable; without ``CAM=`` for every camera (key ``*``)."""
     out = {}
     for value in values:
         camera, sep, numbers = value.partition("=")

@@ -120,8 +120,8 @@ class DetectorSettings(CommonSettings, kw_only=True, forbid_unknown_fields=True)
         list[str],
         Meta(
             description="3D: a camera's optical frame in the base frame, 'CAM=x y z qx qy qz qw' or"
-            " 'CAM=x y z roll pitch yaw' (as tf2 static_transform_publisher; no CAM=: every"
-            " camera); default: the extrinsics in the camera's camera_info"
+            " 'CAM=x y z yaw pitch roll' (radians), in tf2 static_transform_publisher's positional"
+            " order (no CAM=: every camera); default: the extrinsics in the camera's camera_info"
         ),
     ] = []
     base_frame: Annotated[str, Meta(description="3D: the frame --extrinsics map into")] = "base_link"

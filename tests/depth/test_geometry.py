@@ -57,7 +57,7 @@ def test_rpy_and_quaternion_match_scipy(rpy):
     q = quaternion_from_rpy(*rpy)
     ref = Rotation.from_euler("xyz", rpy)  # extrinsic X, Y, Z: R = Rz Ry Rx, as URDF and tf2
     assert np.abs(rotation_matrix(q) - ref.as_matrix()).max() < 1e-12
-    t = StaticTransform.parse("0.5 -1 2 " + " ".join(map(str, rpy)))
+    t = StaticTransform.parse("0.5 -1 2 " + " ".join(map(str, rpy[::-1])))  # tf2's order: yaw pitch roll
     pts = np.random.default_rng(2).normal(size=(10, 3))
     assert np.abs(t.apply(pts) - (ref.apply(pts) + [0.5, -1, 2])).max() < 1e-12
 
