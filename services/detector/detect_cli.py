@@ -9,9 +9,12 @@ object per image or video frame::
      "detections": [{"class_id": 0, "label": "person", "score": 0.91, "box": [x1, y1, x2, y2]}]}
 
 (video frames add ``"frame": i``), and on stderr a line per image as Ultralytics does
-(``image 3/20 name.jpg: 640x480 2 persons, 1 tie, 8.1ms``). ``--save`` writes annotated images
-and, for videos and streams, an annotated mp4 into ``--save-dir``; ``--save-txt`` YOLO labels.
-Errors print one ``visionmesh detect: error: ...`` line and exit with status 2.
+(``image 3/20 name.jpg: 640x480 2 persons, 1 tie, 8.1ms``), then its closing ``Speed:`` line.
+Frames are numbered from 1 everywhere (the JSON, stderr, label files, annotated frames), as
+Ultralytics numbers them. ``--save`` writes annotated images and, for videos and streams, an
+annotated mp4 into ``--save-dir`` (``clip.mp4`` for ``clip.mp4``, ``clip_gif.mp4`` for
+``clip.gif``); ``--save-txt`` YOLO labels (``<stem>_<frame>.txt`` for a video's frames). Errors
+print one ``visionmesh detect: error: ...`` line and exit with status 2.
 """
 
 from __future__ import annotations
@@ -38,8 +41,11 @@ from shared.settings import UsageError
 
 from .detect_output import (
     VideoSink,
+    frame_stem,
     next_run_dir,
     progress_line,
+    speed_line,
+    video_name,
     write_labels,
     yolo_lines,
 )
@@ -256,19 +262,19 @@ class _Outputs:
             record = {"image": item.spec, "frame": frame, "width": w, "height": h, "detections": dets}
         self.out.write(self.encoder.encode(record) + b"\n")
         drawn = draw(img, dets) if self.args.save or self.args.save_annotated else None
-        stem = item.stem if frame is None else f"{item.stem}_{frame}"
+        stem = item.stem if frame is None else frame_stem(item.stem, frame)
         if self.args.save_txt:
             lines = yolo_lines(dets, w, h, self.args.save_conf)
             write_labels(self.save_dir / "labels" / f"{stem}.txt", lines)
         if self.args.save_annotated is not None:
-            name = item.name if frame is None else f"{item.stem}_{frame:06d}.jpg"
+            name = item.name if frame is None else f"{frame_stem(item.stem, frame)}.jpg"
             _write_image(self.args.save_annotated / self.unique(name), drawn)
         if self.args.save and frame is None:
             _write_image(self.save_dir / self.unique(item.name), drawn)
         elif self.args.save:
             if self.video is None:
                 fps = source_fps(item) / self.args.vid_stride
-                self.video = VideoSink(self.save_dir / self.unique(f"{item.stem}.mp4"), fps)
+                self.video = VideoSink(self.save_dir / self.unique(video_name(item.name)), fps)
             try:
                 self.video.write(drawn)
             except OSError as e:
@@ -315,21 +321,37 @@ def run(args: argparse.Namespace) -> int:
             )
             print(line, file=sys.stderr, flush=True)
 
+    totals = {"preprocess": 0.0, "inference": 0.0, "postprocess": 0.0}
+    count = 0
+
+    def timed(img):
+        nonlocal count
+        result = det.detect(img, **post)
+        t = result.timings
+        totals["preprocess"] += t.preprocess_ms
+        totals["inference"] += t.inference_ms
+        totals["postprocess"] += t.postprocess_ms
+        count += 1
+        return result
+
     try:
         det.warmup(1)
         for index, item in enumerate(items, 1):
             if item.kind in ("image", "image_url"):
                 img = read_image(item)
-                result = det.detect(img, **post)
+                result = timed(img)
                 outputs.result(item, img, result.to_list(), None)
                 report("image", index, item, img, result)
             else:
                 total = frame_count(item)
                 for i, frame in frames(item, args.vid_stride):
-                    result = det.detect(frame, **post)
-                    outputs.result(item, frame, result.to_list(), i)
-                    report("video", index, item, frame, result, i, total)
+                    result = timed(frame)
+                    outputs.result(item, frame, result.to_list(), i + 1)
+                    report("video", index, item, frame, result, i + 1, total)
             outputs.end_source()
+        if not args.quiet and count:
+            w, h = det.input_size
+            print(speed_line(totals, count, (1, 3, h, w)), file=sys.stderr, flush=True)
     except DetectError as e:
         raise UsageError(str(e)) from None
     except BrokenPipeError:  # e.g. `| head`: the reader is gone, nothing left to report

@@ -16,6 +16,30 @@ def counts_text(dets: list[dict]) -> str:
     return ", ".join(f"{n} {label}{'s' if n > 1 else ''}" for label, n in counts.items()) or "(no detections)"
 
 
+def video_name(name: str) -> str:
+    """The annotated video's file name for a source named ``name``: ``clip.mp4`` stays
+    ``clip.mp4``; any other format keeps its own in the name (``clip.gif`` -> ``clip_gif.mp4``),
+    so a GIF and an mp4 with the same stem never take each other's name."""
+    path = Path(name)
+    suffix = path.suffix.lower().lstrip(".")
+    return f"{path.stem}.mp4" if suffix in ("", "mp4") else f"{path.stem}_{suffix}.mp4"
+
+
+def frame_stem(stem: str, frame: int) -> str:
+    """A frame's output name (label file, annotated image): ``<stem>_<frame>``, frames numbered
+    from 1 as on stderr and in the JSON, as Ultralytics numbers them."""
+    return f"{stem}_{frame}"
+
+
+def speed_line(totals: dict[str, float], count: int, shape: tuple[int, ...], last: str = "postprocess") -> str:
+    """Ultralytics' closing line: ``Speed: 1.2ms preprocess, 20.1ms inference, 0.8ms
+    postprocess per image at shape (1, 3, 416, 416)``; ``last`` names the third stage
+    (``track`` for visionmesh track)."""
+    n = max(count, 1)
+    parts = ", ".join(f"{totals.get(k, 0.0) / n:.1f}ms {k}" for k in ("preprocess", "inference", last))
+    return f"Speed: {parts} per image at shape {shape}"
+
+
 def progress_line(
     kind: str,
     index: int,
@@ -29,10 +53,10 @@ def progress_line(
     frames: int = 0,
 ) -> str:
     """Ultralytics' line: ``image 3/20 name.jpg: 640x480 2 persons, 1 tie, 8.1ms``; a video's
-    adds ``(frame i/n)``."""
+    adds ``(frame i/n)``, ``frame`` counting from 1."""
     where = f"{kind} {index}/{total}"
     if frame is not None:
-        where += f" (frame {frame + 1}/{frames or '?'})"
+        where += f" (frame {frame}/{frames or '?'})"
     return f"{where} {name}: {width}x{height} {counts_text(dets)}, {ms:.1f}ms"
 
 

@@ -116,14 +116,14 @@ def test_video_frames(tmp_path, images, yolox_model):
     proc = detect(video, "--model", yolox_model, "--save-annotated", tmp_path / "ann", runner="module")
     assert proc.returncode == 0, proc.stderr
     records = _lines(proc.stdout)
-    assert [r["frame"] for r in records] == [0, 1, 2]
+    assert [r["frame"] for r in records] == [1, 2, 3]
     assert all(r["image"] == str(video) and (r["width"], r["height"]) == (320, 240) for r in records)
     assert "elephant" in {d["label"] for d in records[1]["detections"]}
     assert "cat" in {d["label"] for d in records[2]["detections"]}
     assert sorted(p.name for p in (tmp_path / "ann").iterdir()) == [
-        "clip_000000.jpg",
-        "clip_000001.jpg",
-        "clip_000002.jpg",
+        "clip_1.jpg",
+        "clip_2.jpg",
+        "clip_3.jpg",
     ]
 
 

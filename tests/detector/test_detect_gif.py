@@ -26,7 +26,7 @@ def test_animated_gif_frames_are_detected_one_by_one(tmp_path, shared_data, yolo
     proc = detect(gif, "--model", yolox_model)
     assert proc.returncode == 0, proc.stderr
     records = [json.loads(line) for line in proc.stdout.splitlines() if line.strip()]
-    assert [r["frame"] for r in records] == [0, 1, 2]
+    assert [r["frame"] for r in records] == [1, 2, 3]
     assert all(r["image"] == str(gif) and (r["width"], r["height"]) == (320, 240) for r in records)
     det = load_model(yolox_model)
     with image.open(gif) as im:
@@ -40,3 +40,22 @@ def test_animated_gif_frames_are_detected_one_by_one(tmp_path, shared_data, yolo
     proc = detect(tmp_path / "one.gif", "--model", yolox_model)
     assert proc.returncode == 0, proc.stderr
     assert "frame" not in json.loads(proc.stdout.splitlines()[0])
+
+
+def test_a_gif_and_an_mp4_of_one_stem_keep_their_own_annotated_videos(tmp_path, shared_data, yolox_model):
+    image = pytest.importorskip("PIL.Image")
+    frame = cv2.resize(cv2.imread(str(shared_data / "images" / "000000000139.jpg")), (320, 240))
+    folder = tmp_path / "media"
+    folder.mkdir()
+    # Three different frames (an encoder merges identical ones into one).
+    rgb = [image.fromarray(cv2.cvtColor(np.roll(frame, 40 * i, axis=1), cv2.COLOR_BGR2RGB)) for i in range(3)]
+    rgb[0].save(folder / "clip.gif", save_all=True, append_images=rgb[1:], duration=200, loop=0)
+    writer = cv2.VideoWriter(str(folder / "clip.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 5, (320, 240))
+    for _ in range(2):
+        writer.write(frame)
+    writer.release()
+    out = tmp_path / "run"
+    proc = detect(folder, "--model", yolox_model, "--save", "--save-dir", out, "--quiet")
+    assert proc.returncode == 0, proc.stderr
+    frames = {p.name: int(cv2.VideoCapture(str(p)).get(cv2.CAP_PROP_FRAME_COUNT)) for p in out.glob("*.mp4")}
+    assert frames == {"clip_gif.mp4": 3, "clip.mp4": 2}  # each named after its own source

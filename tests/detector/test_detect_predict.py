@@ -51,8 +51,8 @@ def test_folder_of_images_and_videos_with_default_model(media, shared_data, tmp_
     records = [json.loads(line) for line in proc.stdout.splitlines()]
     assert [(r["image"].rsplit("/", 1)[-1], r.get("frame")) for r in records] == [
         ("a.jpg", None),
-        ("b.mp4", 0),
-        ("b.mp4", 2),
+        ("b.mp4", 1),
+        ("b.mp4", 3),
     ]
     lines = [LINE.match(line) for line in proc.stderr.splitlines() if line.startswith(("image", "video"))]
     assert all(lines) and len(lines) == 3, proc.stderr
@@ -60,7 +60,9 @@ def test_folder_of_images_and_videos_with_default_model(media, shared_data, tmp_
         assert match.group(6) == record["image"] and match.group(3) == "2"
         assert (int(match.group(7)), int(match.group(8))) == (record["width"], record["height"])
         assert match.group(9) == expected_counts(record["detections"])
-    assert lines[1].group(4, 5) == ("1", "4") and lines[2].group(4) == "3"
+    assert lines[1].group(4, 5) == ("1", "4") and lines[2].group(4) == "3"  # the JSON's frame numbers
+    speed = r"^Speed: (\d+\.\dms \w+, ){2}\d+\.\dms postprocess per image at shape \(1, 3, 416, 416\)$"
+    assert re.match(speed, proc.stderr.splitlines()[-2]), proc.stderr  # Ultralytics' closing line
     # --save: the image annotated, the video as an mp4 of the frames detected.
     assert cv2.imread(str(out / "a.jpg")).shape == cv2.imread(str(media / "a.jpg")).shape
     video = cv2.VideoCapture(str(out / "b.mp4"))
@@ -76,7 +78,8 @@ def test_folder_of_images_and_videos_with_default_model(media, shared_data, tmp_
     assert abs(float(cy) - (y1 + y2) / 2 / first["height"]) < 1e-3
     assert abs(float(w) - (x2 - x1) / first["width"]) < 1e-3
     assert abs(float(h) - (y2 - y1) / first["height"]) < 1e-3
-    assert (out / "labels" / "b_0.txt").exists() and not (out / "labels" / "b_1.txt").exists()
+    # Frames count from 1 in label names as in the JSON and on stderr (stride 2: frames 1 and 3).
+    assert (out / "labels" / "b_1.txt").exists() and not (out / "labels" / "b_2.txt").exists()
 
 
 def test_image_url_and_video_stream_over_http(media, shared_data, tmp_path):
@@ -101,7 +104,7 @@ def test_image_url_and_video_stream_over_http(media, shared_data, tmp_path):
     assert proc.returncode == 0, proc.stderr
     records = [json.loads(line) for line in proc.stdout.splitlines()]
     assert records[0]["image"].endswith("/a.jpg") and records[0]["detections"]
-    assert [r.get("frame") for r in records[1:]] == [0, 1, 2, 3]
+    assert [r.get("frame") for r in records[1:]] == [1, 2, 3, 4]
     assert proc.stderr == ""  # --quiet
 
 
