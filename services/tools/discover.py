@@ -46,12 +46,13 @@ def where(s: CommonSettings) -> str:
 
 
 def services_found(session, keys: Keys, timeout_s: float) -> list[str]:
-    """Liveliness tokens of the pipeline's services, asked again until some come."""
+    """Liveliness tokens of the pipeline's services, asked again until some come; while none is
+    ready yet, the status keys of those still starting (they answer stats queries already)."""
     deadline = time.monotonic() + timeout_s
     while True:
         found = [str(r.ok.key_expr) for r in session.liveliness().get(keys.liveliness("*", "*"), timeout=0.5) if r.ok]
         if found or time.monotonic() >= deadline:
-            return found
+            return found or [str(r.ok.key_expr) for r in session.get(keys.stats("*", "*"), timeout=0.5) if r.ok]
         time.sleep(0.1)
 
 

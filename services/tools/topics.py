@@ -70,6 +70,26 @@ def _ask(get, selector: str, timeout: float) -> list:
         time.sleep(0.2)
 
 
+def state_text(st: m.Status) -> str:
+    """A service's state as the tools show it: a starting one says what it is doing."""
+    if st.state == "starting":
+        return f"starting: {st.info.get('starting') or 'not ready yet'}"
+    return st.state
+
+
+def service_statuses(session, keys: Keys, service: str, instance: str, timeout: float = 1.0):
+    """``{(service, instance): Status}`` of the services that answer a stats query, starting
+    ones included (they have no liveliness token until they are ready)."""
+    out: dict[tuple[str, str], m.Status] = {}
+    for reply in _ask(session.get, keys.stats(service, instance), timeout):
+        try:
+            st = m.decode(reply.payload.to_bytes(), m.Status, str(reply.encoding))
+        except m.DecodeError:
+            continue
+        out[(st.service, st.instance)] = st
+    return out
+
+
 # -- list ------------------------------------------------------------------------------------------
 def add_list_arguments(parser) -> None:
     _common(parser)
@@ -109,15 +129,11 @@ def list_main(args) -> int:
         sub.undeclare()
         token_sub.undeclare()
         print(f"{'service':<10}{'instance':<24}{'host':<20}{'state':<15}")
-        for token in sorted(tokens):
-            service, instance = keys.parse_service(token)
-            host, state = "?", "live"
-            for reply in _ask(session.get, keys.stats(service, instance), 1.0):
-                try:
-                    st = m.decode(reply.payload.to_bytes(), m.Status, str(reply.encoding))
-                    host, state = st.host, st.state
-                except m.DecodeError:
-                    pass
+        statuses = service_statuses(session, keys, "*", "*")
+        live = {keys.parse_service(token) for token in tokens}
+        for service, instance in sorted(live | set(statuses)):
+            st = statuses.get((service, instance))
+            host, state = (st.host, state_text(st)) if st is not None else ("?", "live")
             print(f"{service:<10}{instance:<24}{host:<20}{state:<15}")
         print(f"\n{'active key':<48}{'msg/s':>8}" + ("  type" if args.show_types else ""))
         for key in sorted(k for k in seen if "/svc/" not in k):
@@ -327,8 +343,19 @@ def health_main(args) -> int:
         with pipeline_session(s, args.timeout) as (session, _):
             replies = _ask(session.liveliness().get, keys.liveliness(args.service, args.instance), args.timeout)
             live = [str(r.key_expr) for r in replies]
+            starting = [] if live else _starting(session, keys, args.service, args.instance)
     except NotFound as exc:
         print(f"{args.service} not found: {exc}")
         return 1
-    print(f"{args.service} {'up: ' + ', '.join(live) if live else 'down (the pipeline answers, it does not)'}")
+    if live:
+        print(f"{args.service} up: {', '.join(live)}")
+    elif starting:  # not healthy yet, but not down either
+        print(f"{args.service} {'; '.join(starting)}")
+    else:
+        print(f"{args.service} down (the pipeline answers, it does not)")
     return 0 if live else 1
+
+
+def _starting(session, keys: Keys, service: str, instance: str) -> list[str]:
+    statuses = service_statuses(session, keys, service, instance)
+    return [f"{state_text(st)} ({st.instance})" for st in statuses.values() if st.state == "starting"]

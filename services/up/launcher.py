@@ -25,7 +25,7 @@ from services.detector.layout import layout
 from services.up.cameras import CameraPlan, cameras
 from services.up.preflight import ChildSpec, Interrupted, Problems, run_checks
 from services.up.run import Run, StopFlag
-from services.up.status_line import StatusDisplay
+from services.up.status_line import display_for, route_logging
 from services.up.supervisor import Child, Supervisor
 from services.up.verdict import verdict as _verdict
 from shared import registry
@@ -360,7 +360,10 @@ def _run(s: UpSettings, keys: Keys, state_dir: str, settings_file: str, stop: St
     listen = [f"tcp/127.0.0.1:{up_port}"] + ([s.listen] if s.listen and endpoint_is_free(s.listen) else [])
     conf = closed_config(listen=listen, connect=[f"tcp/127.0.0.1:{p}" for n, p in ports.items() if n != "up"])
     print(f"visionmesh up: connect your tools with -e {listen[-1]}", flush=True)
-    display = None if s.quiet else StatusDisplay()
+    display = None if s.quiet else display_for(sys.stdout)
+    if display is not None and display.relays_output:
+        route_logging(display)
+        sup.output = display.log
     with zenoh.open(conf) as session:
         run = Run(session, keys, sup, stop, display, lambda camera_ids: _verdict(s, summary_path, camera_ids))
         if s.http and "monitor" in sup.children:

@@ -24,6 +24,7 @@ import logging
 import os
 import signal
 import subprocess
+import threading
 import time
 from collections import deque
 from collections.abc import Callable
@@ -90,7 +91,10 @@ class Supervisor:
         restart_window_s: float = 60.0,
         max_failed_starts: int = 5,
         stable_after_s: float = 30.0,
+        output: Callable[[str], None] | None = None,
     ):
+        """``output``: given, each child's stdout and stderr come through it, line by line (the
+        terminal's status block writes them above itself); else they are the supervisor's own."""
         self.children = {c.name: c for c in children}
         self.max_backoff_s = max_backoff_s
         self.stuck_after_s = stuck_after_s
@@ -99,6 +103,7 @@ class Supervisor:
         self.restart_window_s = restart_window_s
         self.max_failed_starts = max_failed_starts
         self.stable_after_s = stable_after_s
+        self.output = output
         self.stopping = False
 
     def start(self, names: list[str]) -> None:
@@ -107,7 +112,15 @@ class Supervisor:
 
     def _start(self, child: Child) -> None:
         env = {k: v for k, v in os.environ.items() if k != HANDED_ENV}
-        child.proc = spawn(child.command, {**env, **child.environment})
+        if self.output is None:
+            child.proc = spawn(child.command, {**env, **child.environment})
+        else:
+            child.proc = spawn(
+                child.command, {**env, **child.environment}, stdout=subprocess.PIPE, stderr=subprocess.STDOUT
+            )
+            threading.Thread(
+                target=_relay, args=(child.proc, self.output), name=f"{child.name}-output", daemon=True
+            ).start()
         child.started_at = child.last_progress = time.monotonic()
         child.last_heartbeat = child.up_since = None
         child.work_done = -1
@@ -252,6 +265,14 @@ class Supervisor:
                 log.error("%s (pid %d) did not die on SIGKILL", child.name, child.proc.pid)
             child.exit_code = child.proc.returncode
             child.proc = None
+
+
+def _relay(proc: subprocess.Popen, output: Callable[[str], None]) -> None:
+    """Each line ``proc`` writes, to ``output``, until it closes its end."""
+    assert proc.stdout is not None
+    with proc.stdout:
+        for raw in proc.stdout:
+            output(raw.decode(errors="replace").rstrip("\n"))
 
 
 def kill_group(proc: subprocess.Popen) -> None:
