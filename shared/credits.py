@@ -194,8 +194,8 @@ class CreditLedger:
                     self.stats.deadline_missed += 1
                     seqs.append(seq)
         waiting = self.applied_below
-        at = self.detected.get(waiting)
-        if at is not None and now - max(at, self.applied_since) > self.redetect_after_s:
+        detected_at = self.detected.get(waiting)
+        if detected_at is not None and now - max(detected_at, self.applied_since) > self.redetect_after_s:
             del self.detected[waiting]
             self.stats.redetect += 1
             seqs.append(waiting)

@@ -1,4 +1,5 @@
-"""One camera's tracking state in the tracker service, and its checkpointed form."""
+"""One camera's tracking state in the tracker service, its checkpointed form, and the state
+the tracker's parts share."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import msgspec
 from services.tracker.byte_tracker import ByteTracker
 from services.tracker.events import EventBuilder, ObjectEvent
 from services.tracker.reorder import Reorderer
+from services.tracker.spatial import Spatial
 
 
 @dataclass
@@ -72,3 +74,15 @@ class CameraState:
         cam.saved_below = state["next_seq"] or 0
         cam.saved_flushed = state["flushed"]
         return cam
+
+
+@dataclass
+class TrackerState:
+    """What the tracker's parts share (cameras.py, publish.py, checkpoint.py): the run, the next
+    event id, every camera and the 3D state; ``dirty`` once anything a checkpoint keeps changed."""
+
+    run_id: str
+    spatial: Spatial
+    event_id: int = 0
+    cameras: dict[str, CameraState] = field(default_factory=dict)
+    dirty: bool = False

@@ -1,125 +1,186 @@
-"""The tracker service's durability in lossless flow: the state restored at start, the
-checkpoints, and the Acks that tell each camera which frames it may forget.
+"""The tracker's durability in lossless flow: the state restored at start, the checkpoints, the
+event journal, and the Acks that tell each camera which frames it may forget. No Zenoh.
 
-A mixin of TrackerService (service.py), which owns ``svc``, ``checkpoint_file`` and ``journal``
-(durability.py; None without a state folder), ``restart_note``,
-``cameras``, ``history`` (under ``history_lock``), ``spatial``, ``lossless``, ``process_run``
-and ``ack_pubs``, and answers ``_reorderer``.
+``Checkpointer`` owns the two state files (durability.py; none without a state folder) and says
+loudly what it found in them. ``AckSender`` makes each camera's Ack from the shared state and
+hands it to a send function (the service's Zenoh publisher).
 """
 
 from __future__ import annotations
 
-import secrets
+import logging
+from collections.abc import Callable, MutableMapping
 
 import msgspec
 
 from services.tracker import object_state
-from services.tracker.camera_state import CameraState
-from services.tracker.durability import Loaded, TrackerCheckpoint
+from services.tracker.camera_state import CameraState, TrackerState
+from services.tracker.durability import CheckpointFile, EventJournal, Loaded, TrackerCheckpoint
+from services.tracker.history import EventHistory
+from services.tracker.reorder import Reorderer
 from services.tracker.spatial import Spatial
 from shared import messages as m
 
+_RESTORE_ERRORS = (KeyError, TypeError, ValueError, IndexError, AttributeError, msgspec.ValidationError)
+"""What a checkpoint that passed its checksum but not its meaning raises while it is restored."""
 
-class Checkpointing:
-    """Restore, checkpoints and Acks (a mixin of TrackerService)."""
 
-    def _restore(self) -> None:
-        """The run, the event ids, the cameras and the history a checkpoint and its journal keep
-        (a fresh run where there is none). A checkpoint or journal that cannot be trusted was
-        moved aside by its reader: that is said loudly, in the log and in ``info["checkpoint"]``."""
-        saved = self.checkpoint_file.load() if self.checkpoint_file else Loaded()
-        journal = self.journal.load() if self.journal else Loaded([])
-        restored: dict[str, CameraState] = {}
-        spatial = None
+class Checkpointer:
+    """Restores the tracker's state, saves it, and journals each event before it goes out.
+
+    Args:
+        checkpoint: the checkpoint file (None: no state folder, nothing is kept).
+        journal: the event journal (None with it).
+        new_reorderer: a fresh reorderer for a restored camera.
+        log: where what was found is said (errors for files set aside).
+        counters, info: the service's Status dicts (``rejected.state.<file>``, ``checkpoint``).
+        interval_s: checkpoint at most this often.
+    """
+
+    def __init__(
+        self,
+        checkpoint: CheckpointFile | None,
+        journal: EventJournal | None,
+        new_reorderer: Callable[[], Reorderer],
+        log: logging.Logger,
+        counters: MutableMapping[str, int],
+        info: MutableMapping[str, str],
+        interval_s: float = 0.5,
+    ):
+        self.file = checkpoint
+        self.journal_file = journal
+        self.new_reorderer = new_reorderer
+        self.log = log
+        self.counters = counters
+        self.info = info
+        self.interval_s = interval_s
+        self.last_saved = 0.0
+        self.restart_note = ""
+        """After a checkpoint set aside: the note, until the first frame names where counts restart."""
+
+    @property
+    def durable(self) -> bool:
+        """True with a state folder: only a checkpoint retires frames."""
+        return self.file is not None
+
+    # -- start ---------------------------------------------------------------------------------
+    def restore(self, state: TrackerState, history: EventHistory) -> None:
+        """Fill ``state`` and ``history`` from the checkpoint and its journal (nothing where there
+        are none). A file that cannot be trusted was set aside by its reader: said loudly."""
+        saved = self.file.load() if self.file else Loaded()
+        journal = self.journal_file.load() if self.journal_file else Loaded([])
         if saved.value is not None:
-            try:
-                restored = {
-                    cid: CameraState.from_state(st, self._reorderer()) for cid, st in saved.value.cameras.items()
-                }
-                spatial = object_state.from_data(saved.value.spatial) if saved.value.spatial is not None else None
-                if spatial is not None and not isinstance(spatial, Spatial):
-                    raise ValueError(f"3D state is a {type(spatial).__name__}")
-            except (KeyError, TypeError, ValueError, IndexError, AttributeError, msgspec.ValidationError) as exc:
-                reason = f"invalid {type(exc).__name__} {exc}"[:80]
-                saved, restored, spatial = self.checkpoint_file.set_aside(reason), {}, None
-        value = saved.value
-        self.run_id = value.run_id if value else f"{self.svc.instance}#{secrets.token_hex(3)}"
-        self.event_id = value.event_id if value else 0
-        self.history.extend(sorted(journal.value, key=lambda e: e.event_id))
-        self.cameras.update(restored)
-        if spatial is not None:
-            self.spatial = spatial
-        self._report_restore(saved, journal)
+            saved = self._apply(saved, state)
+        history.extend(sorted(journal.value, key=lambda e: e.event_id))
+        self._report(saved, journal, len(state.cameras), state.event_id)
 
-    def _report_restore(self, saved: Loaded, journal: Loaded) -> None:
+    def _apply(self, saved: Loaded, state: TrackerState) -> Loaded:
+        """Restore ``saved.value`` into ``state``; a content that does not restore is set aside."""
+        value: TrackerCheckpoint = saved.value
+        try:
+            cameras = {cid: CameraState.from_state(st, self.new_reorderer()) for cid, st in value.cameras.items()}
+            spatial = object_state.from_data(value.spatial) if value.spatial is not None else None
+            if spatial is not None and not isinstance(spatial, Spatial):
+                raise ValueError(f"3D state is a {type(spatial).__name__}")
+        except _RESTORE_ERRORS as exc:
+            assert self.file is not None
+            return self.file.set_aside(f"invalid {type(exc).__name__} {exc}"[:80])
+        state.run_id, state.event_id = value.run_id, value.event_id
+        state.cameras.update(cameras)
+        if spatial is not None:
+            state.spatial = spatial
+        return saved
+
+    def _report(self, saved: Loaded, journal: Loaded, cameras: int, event_id: int) -> None:
         for what, loaded in (("checkpoint", saved), ("journal", journal)):
             if loaded.trouble:
-                self.svc.counters[f"rejected.state.{what}"] += 1
-                self.svc.log.error("tracker %s: %s; starting without it", what, loaded.note)
+                self.counters[f"rejected.state.{what}"] += 1
+                self.log.error("tracker %s: %s; starting without it", what, loaded.note)
             elif loaded.note:
-                self.svc.log.warning("tracker %s: %s", what, loaded.note)
+                self.log.warning("tracker %s: %s", what, loaded.note)
         notes = [n.note for n in (saved, journal) if n.note]
-        if saved.trouble:  # the frame its counts restart at is known with the first detections
+        if saved.trouble:  # the frame the counts restart at is known with the first detections
             self.restart_note = notes[0] + "; counts restarted"
-            self.svc.info["checkpoint"] = self.restart_note
+            self.info["checkpoint"] = self.restart_note
         elif notes:
-            self.svc.info["checkpoint"] = "; ".join(notes)
-        if saved.value is not None:
-            self.svc.counters["restored_cameras"] = len(self.cameras)
-            self.svc.log.info(
-                "restored %d cameras from %s (next event %d)",
-                len(self.cameras),
-                self.checkpoint_file.path if self.checkpoint_file else "",
-                self.event_id,
-            )
+            self.info["checkpoint"] = "; ".join(notes)
+        if saved.value is not None and self.file is not None:
+            self.counters["restored_cameras"] = cameras
+            self.log.info("restored %d cameras from %s (next event %d)", cameras, self.file.path, event_id)
 
-    def _note_first_frame(self, seq: int) -> None:
+    def note_first_frame(self, seq: int) -> None:
         """After a checkpoint that was set aside: the frame the fresh counts start at."""
         if self.restart_note:
-            self.svc.info["checkpoint"] = f"{self.restart_note} at frame {seq}"
-            self.svc.log.error("tracker checkpoint: %s", self.svc.info["checkpoint"])
+            self.info["checkpoint"] = f"{self.restart_note} at frame {seq}"
+            self.log.error("tracker checkpoint: %s", self.info["checkpoint"])
             self.restart_note = ""
 
-    def _checkpoint(self, now: float) -> None:
-        """Save every camera's state; only then may the cameras forget the frames it covers."""
-        if self.checkpoint_file is not None:
-            self.checkpoint_file.save(
+    # -- while running -------------------------------------------------------------------------
+    def due(self, state: TrackerState, now: float) -> bool:
+        return state.dirty and now - self.last_saved >= self.interval_s
+
+    def save(self, state: TrackerState, history: EventHistory, now: float) -> None:
+        """Save every camera's state; only then may the cameras forget the frames it covers.
+        ``StateDiskError`` if the state folder refuses it."""
+        if self.file is not None:
+            self.file.save(
                 TrackerCheckpoint(
-                    run_id=self.run_id,
-                    event_id=self.event_id,
-                    cameras={cid: st.to_state() for cid, st in self.cameras.items()},
-                    spatial=object_state.to_data(self.spatial) if self.spatial.motion else None,
+                    run_id=state.run_id,
+                    event_id=state.event_id,
+                    cameras={cid: cam.to_state() for cid, cam in state.cameras.items()},
+                    spatial=object_state.to_data(state.spatial) if state.spatial.motion else None,
                 )
             )
-        for state in self.cameras.values():
-            state.saved_below = state.reorder.next_seq or 0
-            state.saved_flushed = state.flushed
-        if self.journal is not None:
-            with self.history_lock:
-                history = list(self.history)
-            self.journal.rotate(history)
-        self.dirty = False
-        self.last_checkpoint = now
-        self.svc.counters["checkpoints"] += 1
+        for cam in state.cameras.values():
+            cam.saved_below = cam.reorder.next_seq or 0
+            cam.saved_flushed = cam.flushed
+        if self.journal_file is not None:
+            self.journal_file.rotate(history.snapshot())
+        state.dirty = False
+        self.last_saved = now
+        self.counters["checkpoints"] += 1
 
-    def _send_acks(self) -> None:
-        if not self.lossless:
-            return
-        for camera_id, state in self.cameras.items():
-            if not state.stream:
-                continue
-            applied = state.reorder.next_seq or 0
-            durable = self.checkpoint_file is not None
-            ack = m.Ack(
-                camera_id=camera_id,
-                stream=state.stream,
-                tracker_run=self.process_run,
-                retired_below=state.saved_below if durable else applied,
-                applied_below=applied,
-                ended=state.saved_flushed if durable else state.flushed,
-            )
-            pub = self.ack_pubs.get(camera_id)
-            if pub is None:
-                pub = self.ack_pubs[camera_id] = self.svc.publisher(self.svc.keys.ack(camera_id), m.Ack, express=True)
-            with self.svc.guard("publish"):
-                pub.put(m.encode(ack))
+    def journal(self, event: m.TrackEvent) -> None:
+        """Keep ``event`` before it is published (``StateDiskError`` if the folder refuses it)."""
+        if self.journal_file is not None:
+            self.journal_file.append(event)
+
+    def close(self) -> None:
+        if self.journal_file is not None:
+            self.journal_file.close()
+
+
+class AckSender:
+    """Each camera's Ack: what the tracker applied, and (durably) what it checkpointed.
+
+    Args:
+        state: the shared tracker state.
+        process_run: new on every start, unlike the run id: tells the camera that a checkpoint
+            was restored.
+        durable: frames retire at the checkpoint's watermark (else at what was applied).
+        send: ``send(camera_id, ack)`` puts it on the wire.
+    """
+
+    def __init__(
+        self, state: TrackerState, process_run: str, durable: bool, send: Callable[[str, m.Ack], None]
+    ) -> None:
+        self.state = state
+        self.process_run = process_run
+        self.durable = durable
+        self.send = send
+
+    def ack(self, camera_id: str, cam: CameraState) -> m.Ack:
+        applied = cam.reorder.next_seq or 0
+        return m.Ack(
+            camera_id=camera_id,
+            stream=cam.stream,
+            tracker_run=self.process_run,
+            retired_below=cam.saved_below if self.durable else applied,
+            applied_below=applied,
+            ended=cam.saved_flushed if self.durable else cam.flushed,
+        )
+
+    def send_all(self) -> None:
+        for camera_id, cam in self.state.cameras.items():
+            if cam.stream:
+                self.send(camera_id, self.ack(camera_id, cam))

@@ -14,20 +14,22 @@ tracked (a heartbeat). Either trigger is off when its setting is 0.
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Mapping
 from dataclasses import astuple, dataclass
+from typing import Literal
 
 from .byte_tracker import TrackerOutput
 from .protocol import check_state
 
 __all__ = ["ObjectEvent", "EventBuilder"]
 
+EventKind = Literal["new", "update", "end"]
+
 
 @dataclass(frozen=True)
 class ObjectEvent:
     """A 'new', 'update' or 'end' of one tracked object, with what was seen of it so far."""
 
-    kind: str  # "new" | "update" | "end"
+    kind: EventKind
     camera_id: str
     seq: int  # the frame that produced the event
     stamp_ns: int
@@ -67,7 +69,7 @@ class EventBuilder:
         camera_id: str = "",
         update_interval_s: float = 5.0,
         score_delta: float = 0.05,
-        labels: Mapping[int, str] | None = None,
+        labels: dict[int, str] | None = None,
     ) -> None:
         if update_interval_s < 0 or score_delta < 0:
             raise ValueError("update_interval_s and score_delta must be >= 0")
@@ -77,10 +79,10 @@ class EventBuilder:
         self.labels = labels if labels is not None else {}
         """Class names by id, for the events' labels; the caller may share it and keep adding."""
         self._live: dict[int, _Object] = {}
-        self._ended = Counter()  # classes of objects ended since reset()
+        self._ended: Counter[int] = Counter()  # classes of objects ended since reset()
         self._last_seq, self._last_stamp = 0, 0
 
-    def _event(self, kind: str, o: _Object, camera_id: str, seq: int, stamp_ns: int) -> ObjectEvent:
+    def _event(self, kind: EventKind, o: _Object, camera_id: str, seq: int, stamp_ns: int) -> ObjectEvent:
         o.last_event_ns, o.reported_score = stamp_ns, o.best_score
         return ObjectEvent(
             kind,
@@ -195,7 +197,8 @@ class EventBuilder:
         b._interval_ns = state["interval_ns"]
         for row in state["live"]:
             o = _Object(*row)
-            o.best_box = tuple(o.best_box)
+            x1, y1, x2, y2 = o.best_box
+            o.best_box = (x1, y1, x2, y2)
             b._live[o.track_id] = o
         b._ended = Counter({int(k): v for k, v in state["ended"]})
         b._last_seq, b._last_stamp = state["last_seq"], state["last_stamp"]

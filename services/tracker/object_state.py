@@ -97,7 +97,7 @@ def from_data(data: Any, depth: int = 0) -> Any:
             return Counter(items) if tag == "Counter" else items
         if tag == "object":
             cls = _find_class(rest[0])
-            obj = object.__new__(cls)
+            obj: Any = object.__new__(cls)
             vars(obj).update({str(k): from_data(v, d) for k, v in rest[1]})
             return obj
     except ObjectStateError:

@@ -56,12 +56,14 @@ class TrackerOutput:
 
     def __iter__(self) -> Iterator[Track]:
         for i in range(len(self.track_id)):
+            x1, y1, x2, y2 = (float(v) for v in self.box[i])
+            vx, vy = (float(v) for v in self.velocity[i])
             yield Track(
                 int(self.track_id[i]),
                 int(self.class_id[i]),
                 float(self.score[i]),
-                tuple(map(float, self.box[i])),
-                tuple(map(float, self.velocity[i])),
+                (x1, y1, x2, y2),
+                (vx, vy),
                 float(self.age_s[i]),
                 int(self.hits[i]),
                 int(self.first_seen_ns[i]),

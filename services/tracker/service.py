@@ -10,27 +10,29 @@ from __future__ import annotations
 
 import queue
 import secrets
-import threading
 import time
-from collections import deque
 from typing import Annotated, Literal
 
 import zenoh
 from msgspec import Meta
 
-from services.tracker.byte_tracker import ByteTracker, TrackerConfig, warm
-from services.tracker.camera_state import CameraState
-from services.tracker.checkpoint import Checkpointing
+from services.tracker.byte_tracker import TrackerConfig, warm
+from services.tracker.camera_state import TrackerState
+from services.tracker.cameras import CameraPolicy, Cameras, fill_stats
+from services.tracker.checkpoint import AckSender, Checkpointer
 from services.tracker.durability import CheckpointFile, EventJournal, StateDiskError, state_paths
-from services.tracker.events import EventBuilder
-from services.tracker.publish import TrackPublishing
+from services.tracker.history import EventHistory
+from services.tracker.publish import PublishConfig, TrackPublisher, ZenohOutputs
 from services.tracker.reorder import Reorderer
 from services.tracker.spatial import Spatial
-from services.tracker.thumbnails import ThumbnailFetcher
+from services.tracker.thumbnails import ThumbnailFetcher, zenoh_query
 from shared import messages as m
 from shared.rates import RateWindow
 from shared.service import Service, serve
 from shared.settings import CommonSettings, add_flags, load
+
+STATUS_GRACE_S = 0.3
+"""Before exiting on a state error: time for the error Status to reach the network."""
 
 
 class TrackerSettings(CommonSettings, kw_only=True, forbid_unknown_fields=True):
@@ -92,42 +94,75 @@ class TrackerSettings(CommonSettings, kw_only=True, forbid_unknown_fields=True):
     ] = 0.5
 
 
-class TrackerService(TrackPublishing, Checkpointing):
-    """The tracker's Zenoh shell: its inbox, worker loop, cameras and stats; publishing and
-    durability are its parts (publish.py, checkpoint.py)."""
+class TrackerService:
+    """The tracker's Zenoh shell: subscriptions into one inbox, one worker that hands each item
+    to its part. The parts, each given what it needs: ``Checkpointer`` and ``AckSender``
+    (checkpoint.py: restore, checkpoints, journal, Acks), ``TrackPublisher`` (publish.py),
+    ``Cameras`` (cameras.py), ``ThumbnailFetcher`` (thumbnails.py), ``EventHistory``."""
 
     def __init__(self, session: zenoh.Session, s: TrackerSettings):
         self.s = s
         self.session = session
         # A stats query with ?reset restarts the unique counts, on the worker, between frames.
-        self.svc = Service(session, "tracker", s, on_reset=lambda: self.inbox.put(("reset", None)))
-        self.spatial = Spatial(s.fusion_tolerance_m)  # 3D and one count across cameras (spatial.py)
+        self.svc = svc = Service(session, "tracker", s, on_reset=lambda: self.inbox.put(("reset", None)))
         self.lossless = s.flow == "lossless"
-        self.process_run = secrets.token_hex(4)
-        """New on every start, unlike run_id: tells the camera that a checkpoint was restored."""
-        self.tracker_config = TrackerConfig(
-            track_high=s.track_high, new_track=s.new_track, min_hits=s.min_hits, lost_buffer_s=s.lost_buffer_s
-        )
-        self.cameras: dict[str, CameraState] = {}
         self.inbox: queue.SimpleQueue = queue.SimpleQueue()
-        self.history: deque[m.TrackEvent] = deque(maxlen=s.history)
-        self.history_lock = threading.Lock()
-        checkpoint_path, journal_path = state_paths(s.state_dir, self.svc.instance)
-        self.checkpoint_file = CheckpointFile(checkpoint_path) if s.state_dir else None
-        self.journal = EventJournal(journal_path) if s.state_dir else None
-        self.restart_note = ""
+        self.state = TrackerState(
+            run_id=f"{svc.instance}#{secrets.token_hex(3)}",
+            spatial=Spatial(s.fusion_tolerance_m),  # 3D and one count across cameras (spatial.py)
+        )
+        self.history = EventHistory(s.history)
+        checkpoint_path, journal_path = state_paths(s.state_dir, svc.instance)
+        self.checkpointer = Checkpointer(
+            CheckpointFile(checkpoint_path) if s.state_dir else None,
+            EventJournal(journal_path) if s.state_dir else None,
+            self._reorderer,
+            svc.log,
+            svc.counters,
+            svc.info,
+            s.checkpoint_interval_s,
+        )
         try:
-            self._restore()  # it rewrites the journal: a full folder shows at once
+            self.checkpointer.restore(self.state, self.history)  # it rewrites the journal: a full folder shows now
         except StateDiskError as exc:
             self._state_disk_failed(exc)
-        self.dirty = False
-        self.last_checkpoint = 0.0
-        self.pubs: dict[tuple[str, str], zenoh.Publisher] = {}
+        svc.info["run"] = self.state.run_id
         self.ack_pubs: dict[str, zenoh.Publisher] = {}
-        self.svc.info["run"] = self.run_id
-        k = self.svc.keys
-        self.thumbnails = ThumbnailFetcher(session, k, self.inbox, self.svc.counters)
-        self._subs = [
+        # New on every start, unlike run_id: tells the camera that a checkpoint was restored.
+        self.acks = AckSender(self.state, secrets.token_hex(4), self.checkpointer.durable, self._send_ack)
+        k = svc.keys
+        self.thumbnails = ThumbnailFetcher(zenoh_query(session), k, self.inbox.put, svc.counters)
+        self.outputs = ZenohOutputs(svc, self.lossless)
+        self.publisher = TrackPublisher(
+            PublishConfig(max_detections=s.max_detections, thumbnails=s.thumbnails),
+            self.state,
+            self.outputs,
+            self.checkpointer.journal,
+            self.history,
+            self.thumbnails,
+            svc.counters,
+            self._counts_changed,
+        )
+        self.cameras = Cameras(
+            CameraPolicy(
+                lossless=self.lossless,
+                max_cameras=s.max_cameras,
+                update_interval_s=s.update_interval_s,
+                update_score_delta=s.update_score_delta,
+                end_idle_s=s.end_idle_s,
+                camera_ttl_s=s.camera_ttl_s,
+            ),
+            self.state,
+            self.publisher,
+            TrackerConfig(
+                track_high=s.track_high, new_track=s.new_track, min_hits=s.min_hits, lost_buffer_s=s.lost_buffer_s
+            ),
+            self._reorderer,
+            svc.counters,
+            svc.warn,
+            self.checkpointer.note_first_frame,
+        )
+        self._subs: list = [
             session.declare_subscriber(k.detections("*"), lambda smp: self.inbox.put(("det", smp))),
             session.declare_subscriber(k.status("camera", "*"), lambda smp: self.inbox.put(("status", smp))),
             session.declare_queryable(k.event_history("*"), self._on_history_query),
@@ -137,27 +172,7 @@ class TrackerService(TrackPublishing, Checkpointing):
         window = self.s.lossless_window_s if self.lossless else self.s.reorder_window_s
         return Reorderer(window, self.s.reorder_max, wait_for_gaps=self.lossless)
 
-    def _camera(self, camera_id: str) -> CameraState | None:
-        state = self.cameras.get(camera_id)
-        if state is None:
-            if len(self.cameras) >= self.s.max_cameras:
-                self.svc.counters["cameras_refused"] += 1
-                self.svc.warn.warning(
-                    "cameras", f"refused camera {camera_id!r}: already tracking {self.s.max_cameras} (--max-cameras)"
-                )
-                return None
-            labels: dict[int, str] = {}  # filled from the detections, named in the events
-            state = self.cameras[camera_id] = CameraState(
-                tracker=ByteTracker(self.tracker_config),
-                events=EventBuilder(
-                    update_interval_s=self.s.update_interval_s, score_delta=self.s.update_score_delta, labels=labels
-                ),
-                reorder=self._reorderer(),
-                labels=labels,
-            )
-        return state
-
-    # -- callbacks -------------------------------------------------------------------------------
+    # -- callbacks (Zenoh threads) ---------------------------------------------------------------
     def _on_history_query(self, query: zenoh.Query) -> None:
         camera = str(query.key_expr).split("/")[-3]
         since = -1
@@ -165,22 +180,35 @@ class TrackerService(TrackPublishing, Checkpointing):
             name, _, value = part.partition("=")
             if name == "since" and value.lstrip("-").isdigit():
                 since = int(value)
-        with self.history_lock:
-            events = [e for e in self.history if e.event_id > since and camera in ("*", e.camera_id)]
-        for event in events:
+        for event in self.history.since(camera, since):
             query.reply(
                 self.svc.keys.event_history(event.camera_id),
                 m.encode(event),
                 encoding=zenoh.Encoding(m.TrackEvent.wire_encoding()),
             )
 
-    # -- the worker ------------------------------------------------------------------------------
+    def _send_ack(self, camera_id: str, ack: m.Ack) -> None:
+        pub = self.ack_pubs.get(camera_id)
+        if pub is None:
+            pub = self.ack_pubs[camera_id] = self.svc.publisher(self.svc.keys.ack(camera_id), m.Ack, express=True)
+        with self.svc.guard("publish"):
+            pub.put(m.encode(ack))
+
+    def _counts_changed(self) -> None:
+        self._update_stats()
+        self.svc.publish_status()
+
     def _state_disk_failed(self, exc: StateDiskError) -> None:
         """The state folder refused a write: what we promised to keep is not kept, so carrying on
         would hang a lossless run or lie after a restart. Say so and exit 70 for the supervisor."""
         self.svc.info["error"] = exc.message
+        self.svc.state = "error"
+        self.svc.publish_status()
+        # fatal() puts it once more and exits at once: a moment for the puts to leave first
+        self.svc.stop_event.wait(STATUS_GRACE_S)
         self.svc.fatal(exc.message)
 
+    # -- the worker ------------------------------------------------------------------------------
     def run(self) -> int:
         try:
             return self._run()
@@ -208,134 +236,60 @@ class TrackerService(TrackPublishing, Checkpointing):
                     if fps is not None:
                         self.svc.gauges["fps"] = fps
                         self._update_stats()
-                    if self.lossless and self.dirty and now - self.last_checkpoint >= self.s.checkpoint_interval_s:
-                        self._checkpoint(now)
+                    if self.lossless and self.checkpointer.due(self.state, now):
+                        self.checkpointer.save(self.state, self.history, now)
                         last_ack = 0.0
                 except StateDiskError as exc:  # a full disk is not one bad message
                     self._state_disk_failed(exc)
                 if self.lossless and now - last_ack >= 0.25:
                     self._send_acks()
                     last_ack = now
-        for camera_id, state in self.cameras.items():
-            self._flush(camera_id, state)
+        self.cameras.flush_all()
         if self.lossless:
-            self._checkpoint(time.monotonic())
+            self.checkpointer.save(self.state, self.history, time.monotonic())
             self._send_acks()
-        if self.journal is not None:
-            self.journal.close()
+        self.checkpointer.close()
         return 0
+
+    def _send_acks(self) -> None:
+        if self.lossless:
+            self.acks.send_all()
 
     def _handle(self, kind: str | None, sample, now: float) -> int:
         """One inbox item, then whatever the reorder windows release; returns frames applied."""
         applied = 0
         if kind == "det":
             msg = self.svc.decode(sample, m.Detections)
-            state = self._camera(msg.camera_id) if msg is not None else None
-            if state is not None:
-                self._note_first_frame(msg.seq)
-                state.last_activity = now
-                if msg.stream != state.stream:
-                    self._new_stream(state, msg.stream)
-                for ready in state.reorder.push(msg.seq, msg, now, msg.instance):
-                    self._apply(state, ready)
-                    applied += 1
+            if msg is not None:
+                applied += self.cameras.on_detections(msg, now)
         elif kind == "status":
-            self._on_camera_status(sample)
+            self._on_camera_status(sample, now)
         elif kind == "thumb":
-            camera_id, track_id, score, jpeg = sample
-            state = self.cameras.get(camera_id)
-            best = state.thumbs.get(track_id) if state else None
-            if state is not None and jpeg and (best is None or score > best[0]):
-                state.thumbs[track_id] = (score, jpeg)
+            self.publisher.on_thumbnail(*sample)
         elif kind == "thumb_done":
             self.thumbnails.done(sample)
         elif kind == "reset":
-            for state in self.cameras.values():
-                state.events.reset()
-                state.unique_before.clear()
-            self.spatial.reset()
+            self.cameras.reset_counts()
             for key in [k for k in self.svc.counters if k.startswith(("unique.", "unique_total."))]:
                 del self.svc.counters[key]
-            self.dirty = True
             self._update_stats()
-        for camera_id, state in list(self.cameras.items()):
-            for ready in state.reorder.pop_ready(now):
-                self._apply(state, ready)
-                applied += 1
-            if state.held:  # a held event's wait may be over with no new detections
-                self._publish_events(state, camera_id, [])
-            self._maybe_end(camera_id, state, now)
-            if not self.lossless and now - state.last_activity > self.s.camera_ttl_s and state.last_activity:
-                self._flush(camera_id, state)
-                del self.cameras[camera_id]
-                self.svc.counters["cameras_forgotten"] += 1
-        return applied
+        return applied + self.cameras.tick(now)
 
-    def _new_stream(self, state: CameraState, stream: str) -> None:
-        """The camera started a new run: its seqs start again, so ordering starts again too. What is
-        still buffered from the old run goes first; the tracks live on (stamps keep rising)."""
-        for ready in state.reorder.flush():
-            self._apply(state, ready)
-        stats = state.reorder.stats
-        state.reorder = self._reorderer()
-        state.reorder.stats = stats
-        # Unique counts are per camera run (a looping file starts a run at each loop), with the
-        # runs before kept apart: the same six people seen on every loop are six, not 6 x loops.
-        for class_id, n in state.events.unique_counts().items():
-            state.unique_before[class_id] = state.unique_before.get(class_id, 0) + n
-        state.events.reset()
-        state.stream = stream
-        state.end_of_stream_seq, state.flushed, state.saved_flushed = None, False, False
-        state.frames_tracked, state.saved_below = 0, 0
-
-    def _on_camera_status(self, sample) -> None:
+    def _on_camera_status(self, sample: zenoh.Sample, now: float) -> None:
         status = self.svc.decode(sample, m.Status)
         if status is None or status.state != "end_of_stream":
             return
-        try:
-            last_seq = int(status.info.get("last_seq", "-1"))
-        except ValueError:  # free-form info: a well-formed Status may still carry nonsense
+        refused = self.cameras.on_end_of_stream(status, now)
+        if refused is not None:
             self.svc.counters["decode_errors"] += 1
             self.svc.warn.warning(
-                f"decode:{sample.key_expr}",
-                f"rejected message on {sample.key_expr}: Status: last_seq is not an integer",
+                f"decode:{sample.key_expr}", f"rejected message on {sample.key_expr}: Status: {refused}"
             )
-            return
-        state = self.cameras.get(status.info.get("camera_id", status.instance))
-        if state is None or status.info.get("stream", state.stream) != state.stream:
-            return  # the end of a run we never saw, or of an older one
-        if state.end_of_stream_seq is None:
-            state.end_of_stream_seq = last_seq
-            state.last_activity = time.monotonic()
-
-    def _maybe_end(self, camera_id: str, state: CameraState, now: float) -> None:
-        """At end of stream, end every track once the last frame is in (or, live, all went quiet)."""
-        if state.end_of_stream_seq is None or state.flushed:
-            return
-        done = state.reorder.next_seq is not None and state.reorder.next_seq > state.end_of_stream_seq
-        if done or (not self.lossless and now - state.last_activity > self.s.end_idle_s):
-            for ready in state.reorder.flush():
-                self._apply(state, ready)
-            self._flush(camera_id, state)
 
     def _update_stats(self) -> None:
-        c, g = self.svc.counters, self.svc.gauges
-        g["active_tracks"] = float(sum(len(s.tracker.active_ids()) for s in self.cameras.values()))
-        c["reorder_late"] = sum(s.reorder.stats.late for s in self.cameras.values())
-        c["reorder_gaps"] = sum(s.reorder.stats.gaps for s in self.cameras.values())
-        c["reorder_duplicates"] = sum(s.reorder.stats.duplicates for s in self.cameras.values())
-        c["seq_jumps"] = sum(s.reorder.stats.jumps for s in self.cameras.values())
-        c["work_done"] = c["frames_tracked"]
+        fill_stats(self.state, self.svc.counters, self.svc.gauges, self.svc.info)
         # Only what is already here counts as waiting: a seq the reorderer waits for is the camera's.
-        g["work_waiting"] = float(self.inbox.qsize())
-        for camera_id, state in self.cameras.items():
-            c[f"tracked.{camera_id}"] = state.frames_tracked
-            if state.end_of_stream_seq is not None:  # relayed: a monitor started after the camera ended
-                c[f"end_seq.{camera_id}"] = state.end_of_stream_seq
-            self.svc.info[f"stream.{camera_id}"] = state.stream
-            counts = self.spatial.unique_counts(camera_id)  # None: a camera without 3D counts its own
-            for class_id, n in (state.events.unique_counts() if counts is None else counts).items():
-                c[f"unique.{camera_id}.{state.labels.get(class_id, str(class_id))}"] = n
+        self.svc.gauges["work_waiting"] = float(self.inbox.qsize())
 
     def close(self) -> None:
         for sub in self._subs:
