@@ -6,6 +6,7 @@ onnxruntime and ``visionmesh --help`` is instant.
 
 from __future__ import annotations
 
+import difflib
 import importlib
 import sys
 
@@ -26,6 +27,13 @@ def _top_parser():
     return parser
 
 
+def _unknown_command(name: str) -> str:
+    close = difflib.get_close_matches(name, COMMANDS, n=1, cutoff=0.6)
+    if close:
+        return f"unknown command {name!r}: did you mean {close[0]!r}? (visionmesh --help lists them all)"
+    return f"unknown command {name!r} (choose from {', '.join(COMMANDS)})"
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if not argv or argv[0] in ("-h", "--help"):
@@ -38,7 +46,7 @@ def main(argv: list[str] | None = None) -> int:
     init_logging()
     try:
         if name not in COMMANDS:
-            raise UsageError(f"unknown command {name!r} (choose from {', '.join(COMMANDS)})")
+            raise UsageError(_unknown_command(name))
         command = COMMANDS[name]
         module = importlib.import_module(command.module)
         parser = new_parser(prog, command.help)

@@ -52,7 +52,16 @@ def _full_key(key: str, prefix: str) -> str:
     return key if key.startswith((prefix + "/", "**")) else f"{prefix}/{key}"
 
 
+HEADER_ENCODING = f"application/msgpack;{m.SCHEMA_PREFIX}FrameHeader/1"
+"""``<prefix>/<camera>/header``: a FrameHeader alone, which is no Message (the frames' attachment)."""
+
+
 def _decode_any(sample: zenoh.Sample):
+    if str(sample.encoding) == HEADER_ENCODING:
+        header = m.decode_header(sample.payload)
+        if header is None:
+            raise m.DecodeError("not a FrameHeader")
+        return header
     msg_type = m.type_for_encoding(str(sample.encoding))
     if msg_type is None:
         raise m.DecodeError(f"not a visionmesh message (encoding {sample.encoding})")
@@ -100,6 +109,8 @@ def add_list_arguments(parser) -> None:
 
 
 def _type_name(encoding: str) -> str:
+    if encoding == HEADER_ENCODING:
+        return "FrameHeader"
     msg_type = m.type_for_encoding(encoding)
     return msg_type.__name__ if msg_type is not None else encoding
 
@@ -155,6 +166,12 @@ def add_echo_arguments(parser) -> None:
         "--format", choices=["json", "yaml"], default="json", help="output format (default: %(default)s)"
     )
     parser.add_argument("--full", action="store_true", help="do not summarise frame data")
+    parser.add_argument(
+        "--field",
+        metavar="A.B",
+        default="",
+        help="print only this field of each message, e.g. boxes.0.label or seq (as ros2 topic echo --field)",
+    )
 
 
 NO_PUBLISHER_AFTER_S = 2.0
@@ -189,7 +206,7 @@ def echo_main(args) -> int:
                 except m.DecodeError as exc:
                     print(f"# {sample.key_expr}: {exc}", file=sys.stderr)
                     continue
-                _print_record(record, args.format)
+                _print_record(field_of(record, args.field) if args.field else record, args.format)
                 printed += 1
         finally:
             sub.undeclare()
@@ -211,7 +228,26 @@ def _echo_record(sample, args) -> dict:
             "encoding": str(sample.encoding),
             "payload": _summarise(raw, bytes_too=not args.full),
         }
-    return {"key": str(sample.key_expr), **m.to_builtins(_decode_any(sample), summarize_data=not args.full)}
+    msg = _decode_any(sample)
+    if isinstance(msg, m.FrameHeader):
+        fields = {name: getattr(msg, name) for name in msg.__struct_fields__}
+        return {"key": str(sample.key_expr), **fields, "type": "FrameHeader"}
+    return {"key": str(sample.key_expr), **m.to_builtins(msg, summarize_data=not args.full)}
+
+
+def field_of(record: dict, path: str):
+    """The value at ``path`` (``boxes.0.label``: names and list indices) of an echoed message;
+    UsageError naming the first step that is not there."""
+    value: object = record
+    for step in path.split("."):
+        if isinstance(value, dict) and step in value:
+            value = value[step]
+        elif isinstance(value, list) and step.lstrip("-").isdigit() and -len(value) <= int(step) < len(value):
+            value = value[int(step)]
+        else:
+            kind = record.get("type", "message")
+            raise UsageError(f"--field {path}: {kind} on {record.get('key')} has no {step!r} there")
+    return value
 
 
 def _summarise(value, bytes_too: bool = True, depth: int = 0):
@@ -228,7 +264,7 @@ def _summarise(value, bytes_too: bool = True, depth: int = 0):
     return value if isinstance(value, (str, int, float, bool, type(None))) else repr(value)
 
 
-def _print_record(record: dict, fmt: str) -> None:
+def _print_record(record: object, fmt: str) -> None:
     if fmt == "yaml":
         import yaml
 

@@ -55,9 +55,6 @@ class UpSettings(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     flow: Annotated[
         Literal["live", "lossless"], Meta(description="live (newest frame wins) or lossless (every frame, once)")
     ] = "live"
-    mode: Annotated[
-        Literal["live", "lossless"] | None, Meta(description="deprecated: use --flow (the flow, where --flow is live)")
-    ] = None
     loop: Annotated[bool, Meta(description="start the source again at its end (--no-loop: the run ends with it)")] = (
         True
     )
@@ -309,24 +306,24 @@ SERVICE_FLAGS: dict[str, Callable[[UpSettings, CameraPlan | None], list[str]]] =
 """What ``up``'s own settings set on each kind of child, then its ``--<service>-args``."""
 
 
+REMOVED_MODE = (
+    "--mode is not a flag of up: the flow is --flow live|lossless"
+    " (-m/--mode is the Zenoh session mode of each service run alone)"
+)
+
+
 def add_arguments(parser) -> None:
-    add_flags(parser, UpSettings, skip=("mode",))
-    # Until the next release: --mode named the flow here (it is the Zenoh session mode elsewhere).
-    parser.add_argument("--mode", dest="mode", choices=["live", "lossless"], default=None, help=argparse.SUPPRESS)
+    add_flags(parser, UpSettings)
+    # --mode named the flow here until it was removed (#29); it is the Zenoh session mode of
+    # every other command, so a left-over --mode gets one line saying so, not argparse's usage.
+    parser.add_argument("-m", "--mode", dest="removed_mode", default=None, help=argparse.SUPPRESS)
 
 
 def up_settings(args) -> UpSettings:
-    """UpSettings from ``args``, the environment and the settings file; a deprecated ``mode``
-    (``--mode``, ``VISIONMESH_MODE``, a ``mode`` key) is the flow where no flow is given (on
-    the command line or as ``VISIONMESH_FLOW``) and the file leaves it at live, with a
-    one-line note on stderr."""
-    s = load(UpSettings, "up", args, check_file=False)  # the file is checked with the rest
-    if s.mode is None:
-        return s
-    print("visionmesh up: --mode is deprecated, use --flow", file=sys.stderr, flush=True)
-    # A flow given as such wins, --flow live included (argparse leaves an absent flag None).
-    named = getattr(args, "flow", None) is not None or f"{ENV_PREFIX}FLOW" in os.environ
-    return msgspec.structs.replace(s, flow=s.flow if named or s.flow != "live" else s.mode, mode=None)
+    """UpSettings from ``args``, the environment and the settings file."""
+    if getattr(args, "removed_mode", None) is not None or f"{ENV_PREFIX}MODE" in os.environ:
+        raise UsageError(REMOVED_MODE if args.removed_mode is not None else f"{ENV_PREFIX}MODE: {REMOVED_MODE}")
+    return load(UpSettings, "up", args, check_file=False)  # the file is checked with the rest
 
 
 def main(args) -> int:

@@ -7,7 +7,7 @@ import subprocess
 import threading
 import time
 
-import msgspec
+import pytest
 import zenoh
 
 from shared import messages as m
@@ -198,34 +198,20 @@ def _up_settings(argv: list[str]):
     return launcher.up_settings(parser.parse_args(argv))
 
 
-def test_deprecated_mode_is_the_flow_for_one_release(tmp_path, capsys, monkeypatch):
-    """`up --mode lossless` and a settings file's `mode = "lossless"` still set the flow, each
-    with one line on stderr; --flow gives none, and the children get the flow as --flow."""
-    from services.up.launcher import plan
+def test_up_mode_is_gone_and_says_so(tmp_path, monkeypatch):
+    """`up --mode` was the deprecated flow alias; -m/--mode is every other command's Zenoh session
+    mode, so up refuses it in one line naming --flow (#29), and a settings file's `mode` key is
+    an unknown key of [up]."""
+    from services.up.launcher import REMOVED_MODE
+    from shared.settings import UsageError, check_file
 
     monkeypatch.delenv("VISIONMESH_SETTINGS", raising=False)
-    note = "visionmesh up: --mode is deprecated, use --flow\n"
+    for argv in (["--mode", "lossless"], ["-m", "peer"]):
+        with pytest.raises(UsageError, match="--flow live\\|lossless"):
+            _up_settings(argv)
+    assert _up_settings(["--flow", "lossless"]).flow == "lossless"
     settings = tmp_path / "vm.toml"
     settings.write_text('[up]\nmode = "lossless"\n')
-    for argv in (["--mode", "lossless"], ["--settings", str(settings)]):
-        s = _up_settings(argv)
-        assert (s.flow, s.mode, capsys.readouterr().err) == ("lossless", None, note), argv
-        tracker = plan(msgspec.structs.replace(s, services=["tracker"]))[0][0]
-        assert tracker.argv[tracker.argv.index("--flow") + 1] == "lossless"
-    assert (_up_settings(["--flow", "lossless"]).flow, capsys.readouterr().err) == ("lossless", "")
-    assert _up_settings(["--flow", "lossless", "--mode", "live"]).flow == "lossless"
-    assert _up_settings(["--flow", "live", "--mode", "lossless"]).flow == "live"  # a flow named as such wins
-
-
-def test_deprecated_mode_through_the_command(shared_data, tmp_path):
-    """The real command: `--mode lossless` reaches the checks as the lossless flow (which --motion
-    refuses), after the deprecation note; exit 2 before anything starts."""
-    argv = ["up", "--mode", "lossless", "--motion", "--source", "synthetic", "--assets", str(shared_data)]
-    result = subprocess.run(
-        visionmesh(*argv, "--http", "", "--quiet"), capture_output=True, text=True, timeout=60, check=False
-    )
-    assert result.returncode == 2, result.stderr[-2000:]
-    assert result.stderr.splitlines() == [
-        "visionmesh up: --mode is deprecated, use --flow",
-        "visionmesh up: error: --motion gates live detection; a lossless run infers every frame",
-    ], result.stderr[-2000:]
+    assert check_file(str(settings)) == [f"{settings}: [up]: unknown key 'mode'"]
+    result = subprocess.run(visionmesh("up", "--mode", "lossless"), capture_output=True, text=True, timeout=60)
+    assert (result.returncode, result.stderr.splitlines()) == (2, [f"visionmesh up: error: {REMOVED_MODE}"])
