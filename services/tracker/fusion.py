@@ -78,6 +78,12 @@ class _Object:
     cameras: list[str] = field(default_factory=list)
     announced: bool = False  # its 'new' went out
     counted: bool = False  # counted in unique_counts since the last reset()
+    first_key: tuple[str, int] | None = None
+    """The track that made the object (the first seen, in media order): its ``new`` is the
+    object's, whichever track's ``new`` is published first (events wait for thumbnails)."""
+    joined: tuple[tuple[str, int], ...] = ()
+    """(camera, stamp) at which each camera first saw it: an event names the cameras that had
+    seen the object by its own stamp, not by when it was published."""
     owed_ends: tuple[tuple[int, tuple[str, ...]], ...] = ()
     """Announced ids merged into this object, with their cameras: each still owes an ``end``
     (a tuple, replaced: an object restored from an older checkpoint has the class's empty one)."""
@@ -146,8 +152,10 @@ class CameraFusion:
             oid = self._of_track.get(key)
             if oid is None:
                 match = self._match(candidates, int(cls), pos, exclude=None) if has_pos else None
-                obj = match or self._new_object(camera_id, int(cls))
+                obj = match or self._new_object(key, int(cls))
                 self._join(obj, key, _Member())
+                if camera_id not in dict(obj.joined):
+                    obj.joined += ((camera_id, int(stamp_ns)),)
             else:
                 obj = self._objects[oid]
             obj.members[key].observe(int(stamp_ns), pos if has_pos else None, vel if has_vel else None)
@@ -162,20 +170,23 @@ class CameraFusion:
             out.append(obj.object_id)
         return out
 
-    def event(self, camera_id: str, track_id: int, kind: str) -> FusedEvent | None:
-        """The object-level event for a track event of ``camera_id``; None for an unknown track."""
+    def event(self, camera_id: str, track_id: int, kind: str, stamp_ns: int | None = None) -> FusedEvent | None:
+        """The object-level event for a track event of ``camera_id`` at media time ``stamp_ns``
+        (None: now); None for an unknown track. What it says depends on the observations up to
+        its stamp only, not on when it is published: the same in every layout."""
         key = (camera_id, int(track_id))
         oid = self._of_track.get(key)
         if oid is None:
             return None
         obj = self._objects[oid]
         if kind == "end":
-            return self._end(obj, key)
-        fused: EventKind = "new" if kind == "new" and not obj.announced else "update"
-        obj.announced |= kind == "new"
-        return FusedEvent(fused, oid, tuple(obj.cameras))
+            return self._end(obj, key, stamp_ns)
+        first = obj.first_key is None or obj.first_key == key  # None: restored from an older checkpoint
+        fused: EventKind = "new" if kind == "new" and first and not obj.announced else "update"
+        obj.announced |= fused == "new"
+        return FusedEvent(fused, oid, _cameras_at(obj, stamp_ns))
 
-    def _end(self, obj: _Object, key: tuple[str, int]) -> FusedEvent:
+    def _end(self, obj: _Object, key: tuple[str, int], stamp_ns: int | None) -> FusedEvent:
         """A track of ``obj`` ended: the object's ``end`` if it was the last, else an absorbed
         id's owed ``end``, else an ``update``."""
         obj.members.pop(key, None)
@@ -184,11 +195,11 @@ class CameraFusion:
             del self._objects[obj.object_id]
             if obj.counted:
                 self._ended[(obj.owner, obj.class_id)] += 1
-            return FusedEvent("end", obj.object_id, tuple(obj.cameras))
+            return FusedEvent("end", obj.object_id, _cameras_at(obj, stamp_ns))
         if obj.owed_ends:
             (gone_id, cameras), obj.owed_ends = obj.owed_ends[0], obj.owed_ends[1:]
             return FusedEvent("end", gone_id, cameras)
-        return FusedEvent("update", obj.object_id, tuple(obj.cameras))
+        return FusedEvent("update", obj.object_id, _cameras_at(obj, stamp_ns))
 
     def unique_counts(self) -> dict[tuple[str, int], int]:
         """Objects per (owning camera, class id) since start or the last reset()."""
@@ -205,8 +216,8 @@ class CameraFusion:
         return len(self._objects)
 
     # -- inside --------------------------------------------------------------------------------
-    def _new_object(self, camera_id: str, class_id: int) -> _Object:
-        obj = self._objects[self._next_id] = _Object(self._next_id, class_id, camera_id)
+    def _new_object(self, key: tuple[str, int], class_id: int) -> _Object:
+        obj = self._objects[self._next_id] = _Object(self._next_id, class_id, key[0], first_key=key)
         self._next_id += 1
         return obj
 
@@ -256,8 +267,20 @@ class CameraFusion:
         for cam in gone.cameras:
             if cam not in keep.cameras:
                 keep.cameras.append(cam)
+        joined = dict(keep.joined)
+        for cam, stamp in gone.joined:
+            joined[cam] = min(stamp, joined.get(cam, stamp))
+        keep.joined = tuple(joined.items())
         keep.announced |= gone.announced
         keep.counted |= gone.counted
         del self._objects[gone.object_id]
         self.merges += 1
         return keep
+
+
+def _cameras_at(obj: _Object, stamp_ns: int | None) -> tuple[str, ...]:
+    """The cameras that had seen ``obj`` by ``stamp_ns`` (all of them for None), first one first."""
+    if stamp_ns is None:
+        return tuple(obj.cameras)
+    joined = dict(obj.joined)
+    return tuple(c for c in obj.cameras if joined.get(c, stamp_ns) <= stamp_ns)

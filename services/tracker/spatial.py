@@ -87,7 +87,7 @@ class Spatial:
         fusion = self._fusion(event.camera_id)
         if fusion is None:
             return
-        fused = fusion.event(event.camera_id, event.track_id, event.kind)
+        fused = fusion.event(event.camera_id, event.track_id, event.kind, event.stamp_ns)
         last = self._last.get((event.camera_id, event.track_id))
         if event.kind == "end":
             self._last.pop((event.camera_id, event.track_id), None)

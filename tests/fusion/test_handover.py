@@ -102,3 +102,17 @@ def test_the_summary_counts_objects_over_every_camera():
     cams = [SimpleNamespace(events={"new": 2, "end": 1}), SimpleNamespace(events={"new": 1, "end": 2})]
     assert object_events(cams) == {"new": 3, "end": 3, "without_end": 0}
     assert unique_total([{"unique": {"person": 2}}, {"unique": {"person": 1, "car": 1}}]) == {"car": 1, "person": 3}
+
+
+def test_what_an_event_says_does_not_depend_on_when_it_is_published():
+    """Events wait for thumbnails, so camB's 'new' may go out before camA's although camA saw the
+    person first; and an event published late must not name a camera that joined after it."""
+    f = CameraFusion(tolerance_m=0.4)
+    here = np.array([[3.0, 0.0, 0.85]])
+    f.observe("camA", 0, [1], [0], here)
+    f.observe("camB", 100 * MS, [7], [0], here)
+    late_b = f.event("camB", 7, "new", 100 * MS)
+    late_a = f.event("camA", 1, "new", 0)
+    assert (late_b.kind, late_b.cameras) == ("update", ("camA", "camB"))
+    assert (late_a.kind, late_a.object_id, late_a.cameras) == ("new", 0, ("camA",))
+    assert f.event("camA", 1, "end", 200 * MS).cameras == ("camA", "camB")

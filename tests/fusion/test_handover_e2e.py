@@ -135,7 +135,10 @@ def _one_by_one_layout(recordings, mesh, yolox_model, tmp: Path) -> tuple[dict, 
         )
 
     camera("camB")  # camB first this time, camA a while later
-    wait_for(lambda: mesh.stats("tracker", "*").counters.get("tracked.camB", 0) >= 10, 120, 0.2, what="camB tracked")
+    mesh.wait_ready("camera", "camB", timeout=60)
+    wait_for(
+        lambda: mesh.stats("camera", "camB").counters.get("frames_published", 0) >= 10, 120, 0.2, what="camB running"
+    )
     camera("camA")
     wait_for(lambda: summary.exists() and not monitor.alive(), 300, 0.5, what="the monitor's summary")
     return json.loads(summary.read_text()), _events(events)
