@@ -14,14 +14,18 @@ from __future__ import annotations
 
 import json
 import time
+from typing import Literal
 
 import cv2
 import numpy as np
+import zenoh
 
+from services.camera.snapshots import encode_header
 from services.sources.rgbd import intrinsics_from
+from services.sources.source import Source
 from shared import messages as m
 from shared.geometry import Intrinsics, StaticTransform
-from shared.service import about_frame
+from shared.service import Service, about_frame
 from shared.settings import UsageError
 
 INFO_PERIOD_S = 1.0
@@ -61,7 +65,8 @@ def parse_extrinsics(text: str, base_frame: str, optical_frame: str) -> StaticTr
 
 
 class RGBDPublisher:
-    def __init__(self, svc, s, source):
+    def __init__(self, svc: Service, s, source: Source) -> None:
+        """``s``: the camera's settings (camera_id, camera_info, extrinsics, base_frame, flow)."""
         self.svc = svc
         self.source = source
         self.camera_id = s.camera_id
@@ -73,7 +78,8 @@ class RGBDPublisher:
         self.lossless = getattr(s, "flow", "live") == "lossless"
         self.has_depth = hasattr(source, "depth")
         self.enabled = self.has_depth or self.info_table is not None or self.transform is not None
-        self._depth_pub = self._info_pub = None
+        self._depth_pub: zenoh.Publisher | None = None
+        self._info_pub: zenoh.Publisher | None = None
         self._last_info = -1e9
         self._intrinsics: dict[tuple[int, int], Intrinsics] = {}
 
@@ -109,7 +115,7 @@ class RGBDPublisher:
             return
         if depth.shape[:2] != (frame.height, frame.width):
             depth = cv2.resize(depth, (frame.width, frame.height), interpolation=cv2.INTER_NEAREST)
-        encoding = "16UC1" if depth.dtype == np.uint16 else "32FC1"
+        encoding: Literal["16UC1", "32FC1"] = "16UC1" if depth.dtype == np.uint16 else "32FC1"
         depth = np.ascontiguousarray(depth, np.uint16 if encoding == "16UC1" else "<f4")
         if self._depth_pub is None:
             self._depth_pub = self.svc.publisher(
@@ -118,12 +124,12 @@ class RGBDPublisher:
         msg = m.DepthFrame(
             **about_frame(frame),  # the depth image is resized to its frame's size above
             encoding=encoding,
-            data=memoryview(depth).cast("B"),
+            data=depth.data.cast("B"),
             publish_ns=time.time_ns(),
         )
         # The header rides along as with frames: a consumer pairs by stamp without decoding pixels.
         header = m.FrameHeader(frame.seq, frame.stamp_ns, "", frame.stream)
-        self._depth_pub.put(m.encode(msg), attachment=m.encode(header))
+        self._depth_pub.put(m.encode(msg), attachment=encode_header(header))
         self.svc.counters["depth_published"] += 1
 
     def _publish_info(self, frame: m.Frame) -> None:

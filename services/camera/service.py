@@ -16,7 +16,7 @@ from msgspec import Meta
 
 from services.camera.lossless import EXIT_NO_CONSUMER, LosslessSender, ResumeState
 from services.camera.rgbd_publish import RGBDPublisher, parse_camera_info, parse_extrinsics
-from services.camera.snapshots import Snapshots
+from services.camera.snapshots import Snapshots, encode_header
 from services.sources.media_time import MediaTime
 from services.sources.rejects import Rejected
 from services.sources.rgbd import intrinsics_from
@@ -333,11 +333,12 @@ class Camera:
         if self.size is not None and (img.shape[1], img.shape[0]) != self.size:
             img = cv2.resize(img, self.size, interpolation=cv2.INTER_AREA)
         h, w = img.shape[:2]
-        if self.s.encoding == "jpeg":
+        enc: Literal["bgr8", "jpeg"] = self.s.encoding
+        if enc == "jpeg":
             ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, self.s.jpeg_quality])
-            data, enc = memoryview(buf.tobytes()), "jpeg"
+            data = memoryview(buf.tobytes())
         else:
-            data, enc = memoryview(np.ascontiguousarray(img)).cast("B"), "bgr8"
+            data = np.ascontiguousarray(img).data.cast("B")
         frame = m.Frame(
             camera_id=self.s.camera_id,
             seq=self.seq,
@@ -356,7 +357,7 @@ class Camera:
 
     def publish(self, frame: m.Frame, pub) -> None:
         frame.publish_ns = time.time_ns()
-        header = m.encode(m.FrameHeader(frame.seq, frame.stamp_ns, frame.assignee, frame.stream, frame.read_ns))
+        header = encode_header(m.FrameHeader(frame.seq, frame.stamp_ns, frame.assignee, frame.stream, frame.read_ns))
         with self.svc.guard("publish"):
             pub.put(m.encode(frame), attachment=header)
             self.header_pub.put(header)

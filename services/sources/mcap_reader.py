@@ -16,7 +16,7 @@ from __future__ import annotations
 import heapq
 import io
 import logging
-from collections.abc import Iterable, Iterator
+from collections.abc import Generator, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple
@@ -75,6 +75,11 @@ def is_recording(path: Path) -> bool:
     )
 
 
+def _serialization(connection) -> str:
+    """A bag connection's message encoding: ``cdr`` in ROS 2 bags; a ROS 1 bag has no such field."""
+    return getattr(connection.ext, "serialization_format", "ros1")
+
+
 def _split_index(path: Path) -> tuple[int, str]:
     stem = path.stem.rpartition("_")[2]
     return (int(stem), path.name) if stem.isdigit() else (-1, path.name)
@@ -109,9 +114,7 @@ class Recording:
 
         with AnyReader([self.path]) as reader:
             self.span_ns = reader.duration
-            return {
-                c.topic: TopicInfo(c.msgtype, c.ext.serialization_format, {}, c.msgcount) for c in reader.connections
-            }
+            return {c.topic: TopicInfo(c.msgtype, _serialization(c), {}, c.msgcount) for c in reader.connections}
 
     def _mcap_topics(self) -> dict[str, TopicInfo]:
         topics: dict[str, TopicInfo] = {}
@@ -151,7 +154,7 @@ class Recording:
     def _reject(self, reason: str, detail: str) -> None:
         self.rejects.add(Rejected(EDGE, reason, f"{self.path}: {detail}"))
 
-    def messages(self, topics: Iterable[str] | None = None) -> Iterator[Entry]:
+    def messages(self, topics: Iterable[str] | None = None) -> Generator[Entry, None, None]:
         """The messages of ``topics`` (default: all), in log-time order within each file."""
         wanted = None if topics is None else set(topics)
         if self.bag:
@@ -212,7 +215,7 @@ class Recording:
             with AnyReader([self.path]) as reader:
                 conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
                 for conn, stamp, raw in reader.messages(connections=conns):
-                    yield Entry(conn.topic, conn.msgtype, conn.ext.serialization_format, {}, stamp, bytes(raw))
+                    yield Entry(conn.topic, conn.msgtype, _serialization(conn), {}, stamp, bytes(raw))
         except Exception as exc:  # noqa: BLE001  rosbags and its storage plugins raise many types
             self._reject("bad_record", f"the bag breaks off: {exc!r}"[:300])
 

@@ -31,15 +31,20 @@ from __future__ import annotations
 
 import time
 from collections import deque
+from collections.abc import Generator
 from pathlib import Path
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
 from services.sources.rejects import Rejected
 from services.sources.source import EndOfStream, Source, SourceInfo
 from shared.depth_pairing import DepthPairer
+from shared.geometry import Intrinsics, StaticTransform
 from shared.settings import UsageError
+
+if TYPE_CHECKING:  # mcap loads when a recording is opened, not when a spec is looked at
+    from services.sources.mcap_reader import Entry
 
 ROS_IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 MAX_WAIT_S = 2.0
@@ -141,8 +146,8 @@ class RecordingSource(Source):
             self.depth = None
             self.pairer = DepthPairer()
         if self.info_topic:
-            self.camera_info = None
-            self.transform = None
+            self.camera_info: Intrinsics | None = None
+            self.transform: StaticTransform | None = None
         count = sum(self.recording.topics[t].count for t in self.topics)
         if count == 0:
             raise UsageError(f"{path}: topic {self.topic} has no messages")
@@ -154,7 +159,7 @@ class RecordingSource(Source):
         self.clock = "source: recorded frame stamps"
         """Which recorded time ``stamp_ns`` is (docs/time.md)."""
         self.position = 0
-        self._entries = None
+        self._entries: Generator[Entry, None, None] | None = None
         self._anchor: tuple[float, int] | None = None
 
     def _restart(self) -> None:
@@ -172,7 +177,7 @@ class RecordingSource(Source):
         """Read one more message: a colour frame is queued, depth and camera_info are taken in."""
         from services.sources import depth_topics
 
-        entry = next(self._entries, None)
+        entry = next(self._entries, None) if self._entries is not None else None
         if entry is None:
             return False
         try:

@@ -170,7 +170,8 @@ class SyntheticRGBDSource(RGBDSource):
         self.fps = fps
         self.index = 0
         self.info = SourceInfo("synthetic", fps, frames)
-        self.truth = []
+        self.truth: list = []
+        """What the last image shows: each figure's ground truth (synthetic_rgbd.Scene.render)."""
         self.stamp_ns = 0
 
     def seek(self, frame: int) -> None:
@@ -233,7 +234,7 @@ def load_scene(path: Path) -> Scene:
             spec.get("base_frame", "base_link"),
             spec.get("optical_frame", "camera_optical_frame"),
         )
-        figures = []
+        figures: list[Figure] = []
         for f in spec["figures"]:
             img = cv2.imread(str(f["image"]), cv2.IMREAD_COLOR) if "image" in f else drawn_figure(len(figures))
             if img is None:

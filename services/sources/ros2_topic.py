@@ -38,6 +38,7 @@ import threading
 import time
 from collections import Counter
 from dataclasses import dataclass
+from typing import Literal
 from urllib.parse import parse_qs, urlencode
 
 import numpy as np
@@ -50,6 +51,7 @@ from services.sources.rejects import RejectCounter, Rejected
 from services.sources.source import Source, SourceError, SourceInfo
 from shared import rosmsg
 from shared.depth_pairing import DepthPairer
+from shared.geometry import Intrinsics
 from shared.settings import CommonSettings, UsageError
 from shared.zsession import check_endpoint, open_session
 
@@ -71,7 +73,7 @@ class Ros2Spec:
     distro: str
     typename: str
     node: str
-    mode: str = "client"
+    mode: Literal["client", "peer"] = "client"
     depth: str = ""
     camera_info: str = ""
 
@@ -87,9 +89,9 @@ def parse_spec(spec: str) -> Ros2Spec:
     unknown = set(opts) - set(OPTIONS)
     if unknown:
         raise UsageError(f"bad ros2 source {spec!r}: unknown option {min(unknown)!r} ({', '.join(OPTIONS)})")
-    mode = opts.get("mode") or "client"
-    if mode not in ("client", "peer"):
+    if (opts.get("mode") or "client") not in ("client", "peer"):
         raise UsageError(f"bad ros2 source {spec!r}: mode is client or peer")
+    mode: Literal["client", "peer"] = "peer" if opts.get("mode") == "peer" else "client"
     try:
         topic, depth, info = (
             wire.resolve_topic(name if name.startswith("/") else "/" + name) if name else ""
@@ -154,10 +156,10 @@ class Ros2Source(Source):
         """Depth images and camera_info refused by services/sources/ros2_cdr.py (the colour
         image's refusal is raised from ``read()``)."""
         if s.depth:
-            self.depth = None
+            self.depth: np.ndarray | None = None
             self.node.subscriber(s.depth, rosmsg.IMAGE, wire.qos(reliable=False, depth=5), self._on_depth)
         if s.camera_info:
-            self.camera_info = None
+            self.camera_info: Intrinsics | None = None
             self.node.subscriber(s.camera_info, rosmsg.CAMERA_INFO, wire.qos(reliable=True, depth=1), self._on_info)
         self.node.watch_type_hashes(self._on_conflict)
 
@@ -203,6 +205,7 @@ class Ros2Source(Source):
                     " publishing?"
                 )
             sample, self._latest = self._latest, None
+        assert sample is not None  # what the wait above waited for
         # Rejected (a SourceError) goes to the camera, which counts it and reads the next image.
         img, stamp = ros2_cdr.image(sample.payload.to_bytes(), self.spec.typename, self.spec.distro)
         self.stamp_ns = stamp or None  # an unstamped image (0) takes the host clock
@@ -239,9 +242,10 @@ class Ros2Source(Source):
                     pairing = self._pairer.reject(pairing, "all_zeros")
                 else:
                     return depth
-        self.depth_misses[pairing.reason] += 1
+        reason = pairing.reason or "missing"
+        self.depth_misses[reason] += 1
         self._once(
-            pairing.reason,
+            reason,
             "%s: no depth for an image (%s; %s so far)",
             self.spec.depth,
             pairing.reason,

@@ -150,7 +150,7 @@ class VideoSource(Source):
 
     def seek(self, frame: int) -> None:
         # Seeking to 0 matters too: it is how a looping file starts again.
-        if not self.cap.set(cv2.CAP_PROP_POS_FRAMES, frame) and frame == 0:
+        if self.cap is None or (not self.cap.set(cv2.CAP_PROP_POS_FRAMES, frame) and frame == 0):
             self.reopen()
         self.position = frame
         self.offset_ns = None
@@ -233,36 +233,49 @@ def open_source(spec: str, offline_ok: bool = False) -> Source:
     if rgbd is not None:
         return rgbd
     if spec == "synthetic" or spec.startswith("synthetic:"):
-        size = spec.partition(":")[2] or "640x480"
-        try:
-            w, h = (int(v) for v in size.lower().split("x"))
-        except ValueError:
-            raise UsageError(f"bad synthetic size {size!r}: expected WxH") from None
-        if w < 1 or h < 1 or w * h > MAX_SYNTHETIC_PIXELS or max(w, h) > 16384:
-            raise UsageError(f"bad synthetic size {size!r}: each side 1-16384, at most {MAX_SYNTHETIC_PIXELS} pixels")
-        return SyntheticSource(w, h)
+        return _synthetic(spec.partition(":")[2] or "640x480")
     if spec.startswith("ros2:"):  # a ROS 2 topic over rmw_zenoh; zenoh and rosbags load only then
         from services.sources.ros2_topic import Ros2Source
 
         return Ros2Source(spec)
-    if spec.startswith(STREAM_SCHEMES):
-        try:
-            return VideoSource(spec, "stream", offline_ok)
-        except SourceError as exc:
-            raise UsageError(str(exc)) from None
-    if spec.isdigit() or spec.startswith("/dev/video"):
-        try:
-            # A device that is not there at all is fatal, like a missing file; one that is there
-            # but busy or not yet answering is retried, like a stream.
-            device = Path(f"/dev/video{spec}" if spec.isdigit() else spec)
-            return VideoSource(spec, "webcam", offline_ok and (device.exists() or not Path("/dev").is_dir()))
-        except SourceError as exc:
-            raise UsageError(f"{exc} (is the device there, and readable?)") from None
+    if spec.startswith(STREAM_SCHEMES) or spec.isdigit() or spec.startswith("/dev/video"):
+        return _live(spec, offline_ok)
     # A recording: FILE.mcap[#TOPIC], a ros2 bag folder, split files (mcap, rosbags load on open).
     from services.sources import recording as mcap_source
 
     if mcap_source.claims(spec):
         return mcap_source.RecordingSource(spec)
+    return _local(spec)
+
+
+def _synthetic(size: str) -> SyntheticSource:
+    try:
+        w, h = (int(v) for v in size.lower().split("x"))
+    except ValueError:
+        raise UsageError(f"bad synthetic size {size!r}: expected WxH") from None
+    if w < 1 or h < 1 or w * h > MAX_SYNTHETIC_PIXELS or max(w, h) > 16384:
+        raise UsageError(f"bad synthetic size {size!r}: each side 1-16384, at most {MAX_SYNTHETIC_PIXELS} pixels")
+    return SyntheticSource(w, h)
+
+
+def _live(spec: str, offline_ok: bool) -> VideoSource:
+    """A network stream or a webcam."""
+    if spec.startswith(STREAM_SCHEMES):
+        try:
+            return VideoSource(spec, "stream", offline_ok)
+        except SourceError as exc:
+            raise UsageError(str(exc)) from None
+    try:
+        # A device that is not there at all is fatal, like a missing file; one that is there
+        # but busy or not yet answering is retried, like a stream.
+        device = Path(f"/dev/video{spec}" if spec.isdigit() else spec)
+        return VideoSource(spec, "webcam", offline_ok and (device.exists() or not Path("/dev").is_dir()))
+    except SourceError as exc:
+        raise UsageError(f"{exc} (is the device there, and readable?)") from None
+
+
+def _local(spec: str) -> Source:
+    """An image folder or a video file."""
     path = Path(spec).expanduser()
     if path.is_dir():
         if not os.access(path, os.R_OK | os.X_OK):

@@ -46,7 +46,8 @@ def test_a_bad_flag_is_one_line_and_exit_2(tmp_path, flags, named):
     assert done.returncode == 2, done.stderr[-2000:]
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in done.stderr, done.stderr[-2000:]
-    assert lines[0].startswith("visionmesh camera: error: ") and named in lines[0], lines[0]
+    assert lines[0].startswith("visionmesh camera: error: "), lines[0]
+    assert named in lines[0] or named.replace("_", " ") in lines[0], lines[0]
 
 
 def test_the_largest_resize_consumers_decode_is_accepted():
