@@ -167,8 +167,8 @@ def summary_lines(summary: dict) -> list[str]:
     for cid, c in summary["cameras"].items():
         lines.append(
             f"summary {cid}: frames in {c.get('frames_in')}, detected {c.get('frames_detected')},"
-            f" gate-skipped {c.get('frames_gate_skipped')}, dropped {c.get('frames_dropped')},"
-            f" tracked {c.get('frames_tracked')}, lost {c.get('lost')}, unique {c.get('unique')},"
+            f" tracked {c.get('frames_tracked')}, gate-skipped {c.get('frames_gate_skipped')},"
+            f" dropped {c.get('frames_dropped')}, lost {c.get('lost')}, unique {c.get('unique')},"
             f" e2e p50/p95/p99 ms {c.get('latency_ms', {}).get('tracks', {})}"
         )
     objects = summary["objects"]

@@ -39,7 +39,7 @@ def test_a_live_run_that_dropped_frames_says_so():
     assert (cam["frames_detected"], cam["frames_gate_skipped"], cam["frames_dropped"]) == (255, 60, 85)
     assert cam["lost"] == {"frame": 0, "detections": 0, "tracks": 0}
     line = summary_lines(build_summary(snap, OBJECTS, []))[0]
-    assert "detected 255, gate-skipped 60, dropped 85, tracked 315" in line
+    assert "frames in 400, detected 255, tracked 315, gate-skipped 60, dropped 85, lost" in line
 
 
 def test_frames_no_count_explains_are_lost_not_hidden():
