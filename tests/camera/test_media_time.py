@@ -121,7 +121,7 @@ def tum_folder(root: Path, stamps: list[str], listed: bool) -> Path:
     (root / "depth").mkdir()
     lines = ["# timestamp filename"]
     for i, stamp in enumerate(stamps):
-        img = np.full((48, 64, 3), 20 * i, np.uint8)
+        img = np.full((48, 64, 3), (20 * i) % 256, np.uint8)
         name = f"frame_{i:03d}.png" if listed else f"{stamp}.png"
         cv2.imwrite(str(root / "rgb" / name), img)
         lines.append(f"{stamp} rgb/{name}")
