@@ -287,6 +287,16 @@ class TrackEvent(Message, kw_only=True):
     best_seq: NonNegInt
     publish_ns: NonNegInt
     thumbnail_jpeg: Annotated[bytes, Meta(max_length=MAX_THUMBNAIL_BYTES)] = b""
+    thumbnail_note: Annotated[
+        str,
+        Meta(
+            max_length=200,
+            description=(
+                "Why the event has no thumbnail ('' when it has one, or thumbnails are off), e.g. 'the camera"
+                " no longer held frame 412 (3 tries)'; a later event of the object carries the crop once one came."
+            ),
+        ),
+    ] = ""
     object_id: Annotated[
         int, Meta(description="Cross-camera object id, where cameras share a base frame (-1: no 3D).")
     ] = -1

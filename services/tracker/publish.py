@@ -21,8 +21,11 @@ from services.tracker.history import EventHistory
 from shared import messages as m
 from shared.service import Service
 
-THUMBNAIL_WAIT_S = 0.5
-"""How long a 'new' event waits for its object's first thumbnail, which the camera crops."""
+THUMBNAIL_WAIT_S = 2.0
+"""The longest a 'new' event waits for its object's first thumbnail, which the camera crops:
+long enough for a loaded machine's replies (0.5 s missed 72 of 106), and it goes out sooner
+once the fetches failed ``thumbnails.MAX_TRIES`` times. Waiting here, rather than sending the
+crop in a follow-up event, keeps the events (ids, kinds, counts) the same whatever the timing."""
 
 
 class Outputs(Protocol):
@@ -37,6 +40,12 @@ class Thumbnails(Protocol):
     """Asks for the crop of a track's box (thumbnails.ThumbnailFetcher)."""
 
     def request(self, camera_id: str, stream: str, seq: int, track_id: int, score: float, box) -> None: ...
+
+    def gave_up(self, camera_id: str, track_id: int) -> bool: ...
+
+    def why_missing(self, camera_id: str, track_id: int) -> str: ...
+
+    def forget(self, camera_id: str, track_id: int) -> None: ...
 
 
 class ZenohOutputs:
@@ -176,10 +185,11 @@ class TrackPublisher:
             cam.thumbs[track_id] = (score, jpeg)
 
     def _waits(self, cam: CameraState, ev: ObjectEvent, deadline: float, now: float, final: bool) -> bool:
-        """A 'new' event without a thumbnail waits for one, until its deadline."""
-        return (
-            not final and self.thumbnails is not None and ev.kind == "new" and ev.track_id not in cam.thumbs
-        ) and now < deadline
+        """A 'new' event without a thumbnail waits for one, until its deadline or until its
+        fetches have failed too often."""
+        if final or self.thumbnails is None or ev.kind != "new" or ev.track_id in cam.thumbs:
+            return False
+        return now < deadline and not self.thumbnails.gave_up(ev.camera_id, ev.track_id)
 
     def publish_events(self, cam: CameraState, camera_id: str, events, final: bool = False) -> None:
         """Publish ``events`` in order; a 'new' one without a thumbnail yet holds back itself and
@@ -204,10 +214,14 @@ class TrackPublisher:
 
     def _publish_event(self, cam: CameraState, camera_id: str, ev: ObjectEvent) -> None:
         thumb = cam.thumbs.get(ev.track_id, (0.0, b""))[1]
+        note = ""
         if not thumb and self.thumbnails is not None:
             self.counters["events_without_thumbnail"] += 1
+            note = self.thumbnails.why_missing(camera_id, ev.track_id)[:200]
         if ev.kind == "end":
             cam.thumbs.pop(ev.track_id, None)
+            if self.thumbnails is not None:
+                self.thumbnails.forget(camera_id, ev.track_id)
         msg = m.TrackEvent(
             camera_id=camera_id,
             event_id=self.state.event_id,
@@ -226,6 +240,7 @@ class TrackPublisher:
             best_seq=ev.best_seq,
             publish_ns=time.time_ns(),
             thumbnail_jpeg=thumb,
+            thumbnail_note=note,
         )
         self.state.spatial.on_event(msg)
         self.state.event_id += 1

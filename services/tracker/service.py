@@ -267,7 +267,7 @@ class TrackerService:
         elif kind == "thumb":
             self.publisher.on_thumbnail(*sample)
         elif kind == "thumb_done":
-            self.thumbnails.done(sample)
+            self.thumbnails.done(*sample)
         elif kind == "reset":
             self.cameras.reset_counts()
             for key in [k for k in self.svc.counters if k.startswith(("unique.", "unique_total."))]:

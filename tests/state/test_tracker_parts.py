@@ -171,6 +171,15 @@ class FakeFetcher:
     def request(self, camera_id, stream, seq, track_id, score, box) -> None:
         self.asked.append((camera_id, track_id, seq))
 
+    def gave_up(self, camera_id, track_id) -> bool:
+        return False
+
+    def why_missing(self, camera_id, track_id) -> str:
+        return "still on its way"
+
+    def forget(self, camera_id, track_id) -> None:
+        pass
+
 
 def test_a_new_event_waits_for_its_thumbnail():
     fetcher = FakeFetcher()
@@ -181,6 +190,46 @@ def test_a_new_event_waits_for_its_thumbnail():
         parts.publisher.on_thumbnail(camera_id, track_id, 0.9, b"jpeg")
     parts.cameras.tick(0.2)
     assert parts.outputs.events and all(e.thumbnail_jpeg == b"jpeg" for e in parts.outputs.events)
+    assert all(e.thumbnail_note == "" for e in parts.outputs.events)
+
+
+def test_an_event_whose_crop_cannot_be_had_says_why_and_a_later_one_carries_it():
+    """#29: the camera no longer holds the frames asked for (a loaded machine): after
+    MAX_TRIES failed fetches the 'new' goes out with the reason; the track is asked again with
+    its next frames, and its next event carries the crop."""
+    delivered: list[tuple] = []
+    answer = {"jpeg": None}
+
+    def query(selector, on_reply, on_done):
+        if answer["jpeg"] is not None:
+            on_reply(answer["jpeg"])
+        on_done()  # at once: no reply, so the frame was not held
+
+    counters: defaultdict[str, int] = defaultdict(int)
+    fetcher = ThumbnailFetcher(query, Keys("vm"), delivered.append, counters)
+    parts = Parts(thumbnails=fetcher)
+    frames = scene()
+
+    def feed(msgs):
+        for msg in msgs:
+            parts.cameras.on_detections(msg, 0.0)
+            while delivered:  # the service's inbox, between two frames
+                kind, item = delivered.pop(0)
+                parts.publisher.on_thumbnail(*item) if kind == "thumb" else fetcher.done(*item)
+            parts.cameras.tick(0.0)
+
+    feed(frames[:8])
+    news = [e for e in parts.outputs.events if e.kind == "new"]
+    assert len(news) == 2, parts.outputs.events
+    for e in news:
+        assert not e.thumbnail_jpeg
+        assert e.thumbnail_note.startswith("the camera no longer held frame ") and "(3 tries)" in e.thumbnail_note
+    answer["jpeg"] = b"\xff\xd8crop"
+    feed(frames[8:])
+    parts.cameras.flush_all()
+    ends = [e for e in parts.outputs.events if e.kind == "end"]
+    assert len(ends) == 2 and all(e.thumbnail_jpeg == b"\xff\xd8crop" and not e.thumbnail_note for e in ends)
+    assert not fetcher.failures and not fetcher.pending  # nothing kept of ended tracks
 
 
 def test_thumbnail_fetcher_asks_once_per_track_and_delivers_to_the_inbox():
@@ -196,7 +245,7 @@ def test_thumbnail_fetcher_asks_once_per_track_and_delivers_to_the_inbox():
     fetcher = ThumbnailFetcher(query, Keys("vm"), delivered.append, counters)
     fetcher.request("cam0", "run1", 7, 3, 0.8, (1, 2, 3, 4))
     assert asked == ["vm/cam0/snapshot?seq=7;stream=run1;box=1.0,2.0,3.0,4.0"]
-    assert delivered == [("thumb", ("cam0", 3, 0.8, b"crop")), ("thumb_done", ("cam0", 3))]
+    assert delivered == [("thumb", ("cam0", 3, 0.8, b"crop")), ("thumb_done", (("cam0", 3), None))]
     fetcher.request("cam0", "run1", 8, 3, 0.9, (1, 2, 3, 4))
     assert len(asked) == 1  # still pending until its done is taken
     fetcher.done(("cam0", 3))
