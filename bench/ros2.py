@@ -20,6 +20,7 @@ import statistics
 import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import zenoh
@@ -72,7 +73,8 @@ def _frame(seq: int, pixels: np.ndarray) -> m.Frame:
 class Setup:
     """This process (the pipeline's side and the ROS subscriber), the bridge and the relay."""
 
-    def __init__(self, tmp: str):
+    def __init__(self, tmp_dir: str):
+        tmp = Path(tmp_dir)
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
         self.session = _session(listen=self.endpoint)
         self.bridge = ManagedProcess(

@@ -209,9 +209,9 @@ def detections3d_msg(
     the same pose; ``id`` is the track id for Tracks, empty for Detections."""
     t = functools.partial(_t, distro)
     hdr = header(result.stamp_ns, frame_id, distro=distro)
-    tracks = isinstance(result, m.Tracks)
+    objects: list[m.Track] | list[m.Detection] = result.tracks if isinstance(result, m.Tracks) else result.detections
     out = []
-    for obj in result.tracks if tracks else result.detections:
+    for obj in objects:
         if obj.position_m is None:
             continue
         pose = _pose(obj.position_m, orientation, distro)
@@ -225,7 +225,7 @@ def detections3d_msg(
         )
         out.append(
             t("vision_msgs/msg/Detection3D")(
-                header=hdr, results=[hypothesis], bbox=bbox, id=str(obj.track_id) if tracks else ""
+                header=hdr, results=[hypothesis], bbox=bbox, id=str(obj.track_id) if isinstance(obj, m.Track) else ""
             )
         )
     return t(DETECTION3D_ARRAY)(header=hdr, detections=out)
@@ -391,10 +391,11 @@ def bgr_from_image(msg) -> np.ndarray:
             raise ImageError(f"undecodable CompressedImage (format {msg.format!r})")
         return img
     enc, h, w, step = msg.encoding, msg.height, msg.width, msg.step
+    dtype: np.dtype
     if enc in ("mono16", "16UC1"):
         row_bytes, dtype = w * 2, np.dtype(">u2" if msg.is_bigendian else "<u2")
     elif enc in _CHANNELS:
-        row_bytes, dtype = w * _CHANNELS[enc], np.dtype(np.uint8)
+        row_bytes, dtype = w * _CHANNELS[enc], np.dtype("u1")
     else:
         raise ImageError(f"unsupported Image encoding {enc!r}: one of {', '.join(RAW_ENCODINGS)}")
     data = np.asarray(msg.data, np.uint8)

@@ -53,7 +53,10 @@ def _file_summary(path: Path) -> tuple[dict, dict[str, dict], int, int]:
 
 def bag_metadata(files: list[Path], ros_distro: str) -> dict:
     """The ``metadata.yaml`` document of ``files`` (finished MCAP files of one folder, in order)."""
-    entries, topics, first, last = [], {}, None, 0
+    entries: list[dict] = []
+    topics: dict[str, dict] = {}
+    first: int | None = None
+    last = 0
     for path in files:
         entry, file_topics, start, end = _file_summary(path)
         entries.append(entry)

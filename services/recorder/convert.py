@@ -38,6 +38,7 @@ import cv2
 import foxglove
 import msgspec
 import numpy as np
+from foxglove._foxglove_py import BaseChannel  # what Context._create_channel returns
 from rosbags.interfaces import (
     Qos,
     QosDurability,
@@ -150,7 +151,7 @@ class Mirror:
         self.images = images
         self.jpeg_quality = jpeg_quality
         self.distro = distro
-        self.channels: dict[str, foxglove.Channel] = {}
+        self.channels: dict[str, BaseChannel] = {}
         self.infos: OrderedDict[str, m.CameraInfo] = OrderedDict()
         """Each camera's latest CameraInfo: its 3D channels and their frames."""
         self.transforms: dict[str, StaticTransform] = {}
@@ -173,12 +174,12 @@ class Mirror:
         }
 
     # -- channels ----------------------------------------------------------------------------
-    def _channel(self, topic: str, encoding: str, schema: foxglove.Schema | None, metadata: dict):
-        channel = self.channels.get(topic)
-        if channel is None:
-            channel = self.ctx._create_channel(topic, message_encoding=encoding, schema=schema, metadata=metadata)
-            self.channels[topic] = channel
-        return channel
+    def _channel(self, topic: str, encoding: str, schema: foxglove.Schema | None, metadata: dict) -> BaseChannel:
+        if topic not in self.channels:
+            self.channels[topic] = self.ctx._create_channel(
+                topic, message_encoding=encoding, schema=schema, metadata=metadata
+            )
+        return self.channels[topic]
 
     def _ros_channel(self, topic: str, typename: str, qos: str):
         if topic not in self.channels:
@@ -280,11 +281,12 @@ class Mirror:
 
     def _on_results(self, result: m.Detections | m.Tracks, recv_ns: int) -> None:
         cam = result.camera_id
-        tracks = isinstance(result, m.Tracks)
-        to_ros = rosmsg.tracks_msg if tracks else rosmsg.detections_msg
-        name = "tracks" if tracks else "detections"
-        self._log_ros(f"/{cam}/{name}", to_ros(result, self.frame_id(cam), distro=self.distro), QOS_RESULTS, recv_ns)
-        if tracks:
+        if isinstance(result, m.Tracks):
+            name, ros = "tracks", rosmsg.tracks_msg(result, self.frame_id(cam), distro=self.distro)
+        else:
+            name, ros = "detections", rosmsg.detections_msg(result, self.frame_id(cam), distro=self.distro)
+        self._log_ros(f"/{cam}/{name}", ros, QOS_RESULTS, recv_ns)
+        if isinstance(result, m.Tracks):
             self._log_ros(
                 f"/{cam}/annotations", rosmsg.annotations_msg(result, distro=self.distro), QOS_RESULTS, recv_ns
             )

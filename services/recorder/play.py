@@ -57,7 +57,8 @@ def attachment_for(key: str, encoding: str, payload: bytes) -> bytes | None:
         frame = m.decode(payload, m.Frame, encoding)
     except m.DecodeError:  # a header-only message under the Frame encoding: sent as it was
         return None
-    return m.encode(m.FrameHeader(frame.seq, frame.stamp_ns, frame.assignee, frame.stream))
+    header = m.FrameHeader(frame.seq, frame.stamp_ns, frame.assignee, frame.stream, frame.read_ns)
+    return msgspec.msgpack.encode(header)
 
 
 class Player:

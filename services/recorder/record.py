@@ -27,7 +27,7 @@ from typing import Annotated, Literal
 import foxglove
 import msgspec
 import zenoh
-from foxglove.mcap import MCAPCompression, MCAPWriteOptions
+from foxglove.mcap import MCAPCompression, MCAPWriteOptions, MCAPWriter
 from msgspec import Meta
 
 from services.recorder.bag_metadata import write_bag_metadata
@@ -110,7 +110,7 @@ class SplitWriter:
         self.names = split_paths(s.output, bool(s.split_size or s.split_duration))
         self.paths: list[Path] = []
         self.closed_bytes = 0
-        self.writer = None
+        self.writer: MCAPWriter | None = None
         self._open()
 
     def _open(self) -> None:
@@ -119,10 +119,11 @@ class SplitWriter:
             raise UsageError(f"{path} exists (--overwrite to replace it)")
         path.parent.mkdir(parents=True, exist_ok=True)
         try:
-            self.writer = foxglove.open_mcap(path, allow_overwrite=True, context=self.ctx, writer_options=self.options)
+            writer = foxglove.open_mcap(path, allow_overwrite=True, context=self.ctx, writer_options=self.options)
         except Exception as exc:  # noqa: BLE001  foxglove raises its own error types
             raise UsageError(f"cannot write {path}: {exc}") from None
-        self.writer.write_metadata("visionmesh", file_metadata(self.s.prefix, self.s.exact))
+        self.writer = writer
+        writer.write_metadata("visionmesh", file_metadata(self.s.prefix, self.s.exact))
         self.paths.append(path)
         self.opened = time.monotonic()
         self.start_ns = time.time_ns()
@@ -143,7 +144,7 @@ class SplitWriter:
         due = (s.split_size and self.current_bytes() >= s.split_size * 1e6) or (
             s.split_duration and time.monotonic() - self.opened >= s.split_duration
         )
-        if due:
+        if due and self.writer is not None:
             self.writer.close()
             self.closed_bytes += self.current_bytes()
             self._open()

@@ -156,7 +156,8 @@ class ClientFilter:
         self._tokens -= 1
         return True
 
-    def _reject(self, reason: str) -> None:
+    def _reject(self, reason: str) -> str | None:
+        """Count a refused frame; None (nothing to forward), for ``return self._reject(...)``."""
         self.rejected[reason] += 1
         return None
 

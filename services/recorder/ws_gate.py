@@ -24,7 +24,7 @@ from http import HTTPStatus
 
 from services.recorder.ws_filter import ClientFilter, Limits
 
-SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
+SUBPROTOCOLS = ("foxglove.sdk.v1", "foxglove.websocket.v1")
 UPSTREAM_SUBPROTOCOL = "foxglove.sdk.v1"
 CLOSE_TOO_BIG = 1009
 
@@ -67,13 +67,14 @@ class WsGate:
 
     async def _serve(self) -> None:
         from websockets.asyncio.server import serve
+        from websockets.typing import Subprotocol
 
         self._stop = asyncio.Event()
         async with serve(
             self._relay,
             self.host,
             self.port,
-            subprotocols=SUBPROTOCOLS,
+            subprotocols=[Subprotocol(p) for p in SUBPROTOCOLS],
             process_request=self._admit,
             max_size=self.limits.max_message_bytes,
             compression=None,
@@ -98,13 +99,18 @@ class WsGate:
     async def _relay(self, client) -> None:
         from websockets.asyncio.client import connect
         from websockets.exceptions import ConnectionClosed, InvalidHandshake
+        from websockets.typing import Subprotocol
 
         self.clients += 1
         self.svc.gauges["ws_clients"] = self.clients
         flt = ClientFilter(self.limits)
         try:
             async with connect(
-                self.upstream, subprotocols=[UPSTREAM_SUBPROTOCOL], max_size=None, compression=None, open_timeout=10
+                self.upstream,
+                subprotocols=[Subprotocol(UPSTREAM_SUBPROTOCOL)],
+                max_size=None,
+                compression=None,
+                open_timeout=10,
             ) as server:
                 tasks = {
                     asyncio.ensure_future(self._downstream(server, client, flt)),

@@ -71,15 +71,15 @@ class Ros2Settings(CommonSettings, kw_only=True, forbid_unknown_fields=True):
     ] = msgspec.field(default_factory=list)
     domain: Annotated[int | None, Meta(description="ROS domain id 0-232 (default: $ROS_DOMAIN_ID, else 0)")] = None
     distro: Annotated[
-        Literal[wire.DISTROS],
+        wire.Distro,
         Meta(description="the robot's ROS 2 distro: sets the type-hash field (humble: TypeHashNotSupported)"),
     ] = "jazzy"
     attachment: Annotated[
-        Literal[wire.ATTACHMENTS],
+        wire.AttachmentForm,
         Meta(description="sample attachment: positional (rmw_zenoh today) or keyed (Humble <= 0.1.1, Jazzy <= 0.2.3)"),
     ] = "positional"
     scheme: Annotated[
-        Literal[wire.SCHEMES],
+        wire.Scheme,
         Meta(description="rmw_zenoh, or ros2dds for zenoh-bridge-ros2dds (bare topic keys, no attachment)"),
     ] = "rmw_zenoh"
     namespace: Annotated[str, Meta(description="ROS namespace of the node and its relative topics")] = "/"
@@ -122,7 +122,7 @@ class CameraTopics:
     tracks_3d: RosPublisher | None = None
     camera_info: RosPublisher | None = None
     tracks_seen: float = -1e9
-    frames_sub: object = None
+    frames_sub: zenoh.Subscriber | None = None
 
 
 class Bridge:
@@ -342,7 +342,7 @@ class Bridge:
                 self._send(t.compressed, rosmsg.image_msg(frame, t.frame_id, distro=distro), "images_sent")
             if raw:
                 img = frame_image(frame)
-                frame = msgspec.structs.replace(frame, encoding="bgr8", data=memoryview(img).cast("B"))
+                frame = msgspec.structs.replace(frame, encoding="bgr8", data=np.ascontiguousarray(img).data.cast("B"))
                 self._send(t.image, rosmsg.image_msg(frame, t.frame_id, distro=distro), "images_converted")
             return
         if raw:

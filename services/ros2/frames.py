@@ -42,10 +42,10 @@ def transform_of(info: m.CameraInfo) -> StaticTransform | None:
     """The static transform a CameraInfo carries (base frame -> optical frame), or None."""
     if not (info.base_frame_id and info.frame_id and len(info.base_from_optical) == 7):
         return None
-    values = info.base_from_optical
     if info.base_frame_id == info.frame_id:
         return None  # tf2 rejects a transform from a frame to itself
-    return StaticTransform(tuple(values[:3]), tuple(values[3:]), info.base_frame_id, info.frame_id)
+    x, y, z, qx, qy, qz, qw = (float(v) for v in info.base_from_optical)
+    return StaticTransform((x, y, z), (qx, qy, qz, qw), info.base_frame_id, info.frame_id)
 
 
 def box_frame(result: m.Detections | m.Tracks, info: m.CameraInfo | None, optical_frame: str):

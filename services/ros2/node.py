@@ -10,6 +10,7 @@ import os
 import threading
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import zenoh
 import zenoh.ext
@@ -58,14 +59,14 @@ class RosPublisher:
         # Reliable topics wait for a busy link rather than drop (a loaded host misses zenoh's 1 ms
         # before-drop wait now and then); best-effort ones (images) drop: the next frame is better.
         reliable = qos.reliability == wire.RELIABLE
-        options = {
-            "express": True,
-            "congestion_control": zenoh.CongestionControl.BLOCK if reliable else zenoh.CongestionControl.DROP,
-            "reliability": zenoh.Reliability.RELIABLE if reliable else zenoh.Reliability.BEST_EFFORT,
-        }
+        congestion = zenoh.CongestionControl.BLOCK if reliable else zenoh.CongestionControl.DROP
+        reliability = zenoh.Reliability.RELIABLE if reliable else zenoh.Reliability.BEST_EFFORT
         self.latched = qos.durability == wire.TRANSIENT_LOCAL
-        self._last = None
-        self._queryable = None
+        self._last: tuple[bytes, bytes | None] | None = None
+        self._queryable: zenoh.Queryable | None = None
+        self._plain: zenoh.Publisher | None = None
+        """The publisher of a volatile topic (matching status); None for a latched one."""
+        self._pub: zenoh.Publisher | zenoh.ext.AdvancedPublisher
         if self.latched:
             # Transient local as rmw_zenoh does it (rmw_publisher_data.cpp): an advanced publisher
             # that keeps the last `depth` samples for late subscribers' history queries, detectable
@@ -74,7 +75,9 @@ class RosPublisher:
             self._pub = zenoh.ext.declare_advanced_publisher(
                 node.session,
                 self.key,
-                **options,
+                express=True,
+                congestion_control=congestion,
+                reliability=reliability,
                 publisher_detection=True,
                 cache=zenoh.ext.CacheConfig(max_samples=qos.depth or 1),
                 sample_miss_detection=zenoh.ext.MissDetectionConfig(
@@ -85,7 +88,10 @@ class RosPublisher:
             )
             self._queryable = node.session.declare_queryable(self.key, self._on_query)
         else:
-            self._pub = node.session.declare_publisher(self.key, **options)
+            self._plain = node.session.declare_publisher(
+                self.key, express=True, congestion_control=congestion, reliability=reliability
+            )
+            self._pub = self._plain
         self._liveliness = node.declare_token(self.token)
 
     def _on_query(self, query) -> None:
@@ -96,12 +102,16 @@ class RosPublisher:
     def matched(self) -> bool:
         """True while some subscriber (a ROS one, or a bridge's) matches the data key; always for a
         transient-local publisher, whose samples are kept for subscribers yet to come."""
-        return self.latched or self._pub.matching_status.matching
+        if self._plain is None:
+            return True
+        # zenoh's stub says bool; eclipse-zenoh 1.10 returns a MatchingStatus
+        status: Any = self._plain.matching_status
+        return bool(status.matching)
 
     def on_matching(self, callback) -> None:
         """``callback(matching: bool)`` whenever that changes (runs on a Zenoh thread)."""
-        if not self.latched:
-            self._listener = self._pub.declare_matching_listener(lambda status: callback(status.matching))
+        if self._plain is not None:
+            self._listener = self._plain.declare_matching_listener(lambda status: callback(status.matching))
 
     def put(self, payload, stamp_ns: int | None = None) -> int:
         """Send ``payload`` (CDR bytes-like); returns the sequence number it went with."""
@@ -143,7 +153,7 @@ class RosNode:
         )
         self._liveliness = self.declare_token(self.token)
         self.endpoints: list = []
-        self._graph = None
+        self._graph: zenoh.Subscriber | None = None
         self.conflicts: set[tuple[str, str]] = set()
         self._remote: dict[str, wire.Token] = {}
         self._on_conflict = None
@@ -243,8 +253,8 @@ class RosNode:
 
 @dataclass
 class _Subscription:
-    sub: object
-    liveliness: object
+    sub: zenoh.Subscriber
+    liveliness: zenoh.LivelinessToken | None
     token: wire.Token
 
     def close(self) -> None:

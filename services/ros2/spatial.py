@@ -48,12 +48,13 @@ class Spatial:
         with self._lock:
             self.infos[info.camera_id] = info
             transform = transform_to(info, optical_frame)
-            changed = transform is not None and self.transforms.get(transform.child_frame) != transform
-            if changed:
+            if transform is None or self.transforms.get(transform.child_frame) == transform:
+                transform = None  # nothing new for /tf_static
+            else:
                 self.transforms[transform.child_frame] = transform
                 self.tf_stamp_ns = self.tf_stamp_ns or info.stamp_ns
                 msg = rosmsg.tf_message(list(self.transforms.values()), self.tf_stamp_ns, distro=self.distro)
-        if changed:
+        if transform is not None:
             if self.tf_static is None:
                 self.tf_static = self.node.publisher(self.node.topic("/tf_static"), rosmsg.TF_MESSAGE, TF_STATIC_QOS)
             self.tf_static.put(rosmsg.serialize(msg, distro=self.distro))

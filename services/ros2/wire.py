@@ -14,13 +14,17 @@ from __future__ import annotations
 
 import re
 import struct
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
+from typing import Literal, get_args
 
 import xxhash
 
-DISTROS = ("humble", "jazzy", "kilted", "rolling")
-SCHEMES = ("rmw_zenoh", "ros2dds")
-ATTACHMENTS = ("positional", "keyed")
+Distro = Literal["humble", "jazzy", "kilted", "rolling"]
+Scheme = Literal["rmw_zenoh", "ros2dds"]
+AttachmentForm = Literal["positional", "keyed"]
+DISTROS: tuple[str, ...] = get_args(Distro)
+SCHEMES: tuple[str, ...] = get_args(Scheme)
+ATTACHMENTS: tuple[str, ...] = get_args(AttachmentForm)
 HASH_NOT_SUPPORTED = "TypeHashNotSupported"
 """What Humble puts where Iron and later put the RIHS01 hash."""
 LIVELINESS_ROOT = "@ros2_lv"
@@ -153,10 +157,12 @@ class Token:
             domain, nid, eid = int(parts[1]), int(parts[3]), int(parts[4])
         except ValueError:
             raise ValueError(f"not a ROS 2 liveliness token (ids): {key}") from None
-        names = [unescape(p) for p in parts[6:9]]
+        enclave, namespace, node = (unescape(p) for p in parts[6:9])
+        node_token = cls(domain, parts[2], nid, eid, kind, enclave, namespace, node)
         if kind == "NN":
-            return cls(domain, parts[2], nid, eid, kind, *names)
-        return cls(domain, parts[2], nid, eid, kind, *names, unescape(parts[9]), *parts[10:13])
+            return node_token
+        dds_type, type_hash, qos = parts[10:13]
+        return replace(node_token, topic=unescape(parts[9]), dds_type=dds_type, type_hash=type_hash, qos=qos)
 
 
 def type_hash_conflict(ours: Token, remote: Token) -> bool:
@@ -200,7 +206,8 @@ def parse_attachment(buf: bytes) -> tuple[int, int, bytes]:
     if len(buf) == 33 and buf[16] == 16:
         seq, stamp = struct.unpack_from("<qq", buf)
         return seq, stamp, buf[17:]
-    values = []
+    values: list[int] = []
+    source_gid = b""
     pos = 0
     try:
         for name in _KEYED_NAMES:
@@ -210,13 +217,13 @@ def parse_attachment(buf: bytes) -> tuple[int, int, bytes]:
             if name == b"source_gid":
                 if buf[pos] != 16 or len(buf) != pos + 17:
                     raise ValueError
-                values.append(buf[pos + 1 :])
+                source_gid = buf[pos + 1 :]
             else:
                 values.append(struct.unpack_from("<q", buf, pos)[0])
                 pos += 8
     except (ValueError, IndexError, struct.error):
         raise ValueError(f"not an rmw_zenoh attachment ({len(buf)} bytes)") from None
-    return values[0], values[1], values[2]
+    return values[0], values[1], source_gid
 
 
 # -- QoS --------------------------------------------------------------------------------------

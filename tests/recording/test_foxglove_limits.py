@@ -21,6 +21,7 @@ websockets = pytest.importorskip("websockets")
 
 from websockets.asyncio.client import connect  # noqa: E402
 from websockets.exceptions import ConnectionClosed, InvalidStatus  # noqa: E402
+from websockets.typing import Subprotocol  # noqa: E402
 
 INSTANCE = "fox"
 
@@ -55,8 +56,8 @@ async def one_message(ws, channel: dict, sid: int = 1, timeout: float = 20.0) ->
                 return got_sid, msg[13:]
 
 
-async def session_with(url: str, subprotocol: str) -> tuple[str, dict, bytes]:
-    async with connect(url, subprotocols=[subprotocol], max_size=None) as ws:
+async def session_with(url: str, subprotocol: str) -> tuple[str | None, dict, bytes]:
+    async with connect(url, subprotocols=[Subprotocol(subprotocol)], max_size=None) as ws:
         info = json.loads(await ws.recv())
         assert info["op"] == "serverInfo", info
         channel = await first_channel(ws)
@@ -78,7 +79,7 @@ def test_a_client_offering_no_foxglove_protocol_is_refused(server):
     url, _ = server
 
     async def attempt():
-        async with connect(url, subprotocols=["something.else"]):
+        async with connect(url, subprotocols=[Subprotocol("something.else")]):
             pass
 
     with pytest.raises(InvalidStatus) as refused:
@@ -96,14 +97,14 @@ def test_a_20000_channel_subscribe_is_refused_and_new_clients_connect_right_afte
     some_unknown = {"op": "subscribe", "subscriptions": [{"id": i, "channelId": 100_000 + i} for i in range(500)]}
 
     async def attack_then_connect() -> bytes:
-        async with connect(url, subprotocols=["foxglove.websocket.v1"], max_size=None) as attacker:
+        async with connect(url, subprotocols=[Subprotocol("foxglove.websocket.v1")], max_size=None) as attacker:
             await attacker.recv()  # serverInfo
             await attacker.send(json.dumps(huge))
             await attacker.send(json.dumps(some_unknown))  # within the limit: each unknown one dropped
             await attacker.send(b"\x01\x00\x00\x00")  # client publishing is not offered
             await attacker.send("{not json")
             async with asyncio.timeout(10):  # a new client right after: not locked out
-                async with connect(url, subprotocols=["foxglove.sdk.v1"], max_size=None) as newcomer:
+                async with connect(url, subprotocols=[Subprotocol("foxglove.sdk.v1")], max_size=None) as newcomer:
                     assert json.loads(await newcomer.recv())["op"] == "serverInfo"
             channel = await first_channel(attacker)  # the attacker's own connection still works
             _, payload = await one_message(attacker, channel, sid=999_999)
@@ -126,9 +127,9 @@ def test_an_oversized_frame_closes_only_its_own_connection(mesh, server):
     url, proc = server
 
     async def oversized_then_other() -> str:
-        async with connect(url, subprotocols=["foxglove.sdk.v1"], max_size=None) as other:
+        async with connect(url, subprotocols=[Subprotocol("foxglove.sdk.v1")], max_size=None) as other:
             await other.recv()
-            async with connect(url, subprotocols=["foxglove.sdk.v1"], max_size=None) as big:
+            async with connect(url, subprotocols=[Subprotocol("foxglove.sdk.v1")], max_size=None) as big:
                 await big.recv()
                 await big.send("x" * (2 << 20))
                 with pytest.raises(ConnectionClosed):

@@ -37,14 +37,25 @@ def publish_pipeline(session: zenoh.Session, stop: threading.Event) -> None:
     while not stop.wait(0.1):
         stamp = time.time_ns()
         frames.put(m.encode(samples.bgr_frame(img, seq=seq, stamp_ns=stamp)))
-        times = {"detections_publish_ns": stamp, "tracking_ms": 0.1, "publish_ns": stamp}
-        tracks.put(m.encode(samples.tracks([samples.track(7, BOX)], seq=seq, stamp_ns=stamp, **times)))
+        result = samples.tracks(
+            [samples.track(7, BOX)],
+            seq=seq,
+            stamp_ns=stamp,
+            detections_publish_ns=stamp,
+            tracking_ms=0.1,
+            publish_ns=stamp,
+        )
+        tracks.put(m.encode(result))
         seq += 1
 
 
-async def receive(url: str, timeout: float) -> tuple[dict, dict]:
-    """{topic: advertised channel} and {topic: [payloads]} of the WANTED topics (a few each)."""
-    channels, payloads, subscribed, everything = {}, {}, {}, {}
+async def receive(url: str, timeout: float) -> tuple[dict, dict, dict]:
+    """{topic: advertised channel} and {topic: [payloads]} of the WANTED topics (a few each), and
+    {topic: channel} of every advertised one."""
+    channels: dict[str, dict] = {}
+    payloads: dict[str, list[bytes]] = {}
+    subscribed: dict[int, str] = {}
+    everything: dict[str, dict] = {}
     async with websockets.connect(url, subprotocols=SUBPROTOCOLS, max_size=None) as ws:
         assert ws.subprotocol in SUBPROTOCOLS
         deadline = time.monotonic() + timeout

@@ -146,7 +146,7 @@ def test_detect_reads_a_recording(original, tmp_path, yolox_model):
     )
     assert proc.wait(120) == 0, proc.log()
     rows = [json.loads(line) for line in out.read_text().splitlines()]
-    assert [r["frame"] for r in rows] == list(range(run.summary["frames_in"]))
+    assert [r["frame"] for r in rows] == list(range(1, run.summary["frames_in"] + 1))  # detect counts from 1
     assert [[d["label"] for d in r["detections"]] for r in rows] == [
         [d.label for d in dets.detections] for dets in run.detections
     ]

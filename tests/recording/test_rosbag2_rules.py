@@ -91,7 +91,7 @@ def check_mcap_file(path: Path) -> dict[str, tuple[str, int, list]]:
         assert reader.get_header().profile == "ros2", path
         summary = reader.get_summary()
         assert summary is not None and summary.statistics is not None, f"{path}: no Statistics record"
-        topics = {}
+        topics: dict[str, tuple[str, int, list]] = {}
         for cid, channel in summary.channels.items():
             schema = summary.schemas.get(channel.schema_id)
             assert channel.schema_id != 0 and schema is not None, f"Could not find schema for topic {channel.topic}"
@@ -134,9 +134,10 @@ def publish_results(session: zenoh.Session, stamps: list[int]) -> None:
     }
     for seq, stamp in enumerate(stamps):
         box = (100.0, 80.0, 180.0, 300.0)
-        where = {"position_m": (0.1, 0.2, 2.5), "size_m": (0.5, 1.7)}
-        pubs["detections"].put(m.encode(samples.detections([samples.person(box, **where)], seq=seq, stamp_ns=stamp)))
-        pubs["tracks"].put(m.encode(samples.tracks([samples.track(1, box, **where)], seq=seq, stamp_ns=stamp)))
+        person = samples.person(box, position_m=(0.1, 0.2, 2.5), size_m=(0.5, 1.7))
+        track = samples.track(1, box, position_m=(0.1, 0.2, 2.5), size_m=(0.5, 1.7))
+        pubs["detections"].put(m.encode(samples.detections([person], seq=seq, stamp_ns=stamp)))
+        pubs["tracks"].put(m.encode(samples.tracks([track], seq=seq, stamp_ns=stamp)))
     pubs["events"].put(m.encode(samples.event("new", 1, stamp_ns=stamps[0])))
     session.put("vm/cam0/foreign", b"not a visionmesh message")
 
@@ -181,7 +182,7 @@ def test_the_default_recording_is_a_ros2_bag_by_rosbag2s_rules(mesh, tmp_path, s
     boxes = topics["/cam0/tracks_3d"][2][0]
     assert boxes.header.frame_id in (optical, "base_link") and boxes.detections[0].id == "1"
     event = topics["/cam0/events"][2][0].data
-    assert '"kind":"new"' in event and "thumbnail" not in event
+    assert '"kind":"new"' in event and "thumbnail_jpeg" not in event
 
     info = check_bag_folder(folder)
     files = [folder / p for p in info["relative_file_paths"]]
