@@ -161,7 +161,7 @@ class WebServer:
                 f"refused HTTP request for Host {request.headers.get('Host', '')[:80]!r}"
                 " (add it to --allowed-hosts if it is yours)",
             )
-        else:
+        elif reason != "not_found":  # a browser's /favicon.ico is counted, not worth a log line
             _bad_requests.warning(reason, f"refused HTTP request ({reason}): {request.method} {request.path[:80]!r}")
         return web.Response(status=status, text=text)
 
