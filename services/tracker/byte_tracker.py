@@ -77,12 +77,13 @@ class ByteTracker:
     def reset(self) -> None:
         """Forget every track and start ids from 1 again."""
         self._next_id = 1
+        self.shed_detections = 0  # left out by the bound on one frame's cost (byte_update.shed)
         self._stamp: int | None = None
         self._updates = 0
         self._rank: dict[int, int] = {}  # label -> order first seen (the vote's tie-break)
         self._next_rank = 0
         self._gated = False  # more than one label seen: classes never mix from then on
-        self._F, self._I = bu.no_tracks()
+        self._F, self._Z = bu.no_tracks()
 
     # -- checkpoints ---------------------------------------------------------------
     def to_state(self) -> dict:
@@ -97,7 +98,7 @@ class ByteTracker:
             "labels": [[k, r] for k, r in self._rank.items()],
             "next_rank": self._next_rank,
             "gated": self._gated,
-            "tracks": {"F": pack_array(self._F), "Z": pack_array(self._I)},
+            "tracks": {"F": pack_array(self._F), "Z": pack_array(self._Z)},
         }
 
     @classmethod
@@ -114,7 +115,7 @@ class ByteTracker:
         F, Z = unpack_array(state["tracks"]["F"]), unpack_array(state["tracks"]["Z"])
         if F.shape[1:] != (bu.NF,) or Z.shape[1:] != (bu.NI,) or len(F) != len(Z):
             raise ValueError(f"ByteTracker state: track arrays of shape {F.shape} and {Z.shape}")
-        t._F, t._I = np.ascontiguousarray(F, np.float64), np.ascontiguousarray(Z, np.int64)
+        t._F, t._Z = np.ascontiguousarray(F, np.float64), np.ascontiguousarray(Z, np.int64)
         return t
 
     def _see_labels(self, class_ids: np.ndarray) -> None:
@@ -130,7 +131,7 @@ class ByteTracker:
                 self._next_rank += 1
         self._gated = self._gated or len(self._rank) > 1
         if len(self._rank) > MAX_LABELS:
-            held = set(self._I[:, bu.VCLS :].ravel().tolist()) | set(class_ids.tolist())
+            held = set(self._Z[:, bu.VCLS :].ravel().tolist()) | set(class_ids.tolist())
             self._rank = {k: r for k, r in self._rank.items() if k in held}
 
     # -- the update ----------------------------------------------------------------
@@ -158,9 +159,10 @@ class ByteTracker:
         self._stamp = stamp_ns if self._stamp is None else max(self._stamp, stamp_ns)
         self._updates += 1
         frame = bu.Frame(boxes, scores, class_ids, self.config.track_high)
-        self._F, self._I, self._next_id, confirmed, removed, f, i, box = bu.step(
-            self._F, self._I, frame, stamp_ns, prev, self._updates, self._next_id, self._p, self._gated, self._rank
+        self._F, self._Z, self._next_id, confirmed, removed, f, i, box, shed = bu.step(
+            self._F, self._Z, frame, stamp_ns, prev, self._updates, self._next_id, self._p, self._gated, self._rank
         )
+        self.shed_detections += shed
         first = i[:, bu.FIRST]
         return TrackerOutput(
             stamp_ns=stamp_ns,
@@ -180,16 +182,16 @@ class ByteTracker:
     def flush(self) -> TrackerOutput:
         """End of stream: drop every track; confirmed ones are reported as removed."""
         removed = self.active_ids()
-        self._F, self._I = bu.no_tracks()
+        self._F, self._Z = bu.no_tracks()
         return TrackerOutput(stamp_ns=self._stamp or 0, removed=removed)
 
     def active_ids(self) -> list[int]:
         """Ids of confirmed tracks still alive (tracked or lost within the buffer)."""
-        return self._I[self._I[:, bu.STATE] != bu.TENTATIVE, bu.ID].tolist()
+        return self._Z[self._Z[:, bu.STATE] != bu.TENTATIVE, bu.ID].tolist()
 
     def __len__(self) -> int:
         """Live tracks, tentative ones included."""
-        return len(self._I)
+        return len(self._Z)
 
 
 def _migrate_v1(state: dict) -> dict:

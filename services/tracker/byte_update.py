@@ -12,8 +12,14 @@ written to make few of them:
 * **Candidate pairs, not matrices.** The overlaps are computed once, as the pairs (track
   row, detection) that can match at all (IoU > 0, same class); the association stages then
   walk that short list in plain Python, and the optimal assignment is solved only where a
-  track or a detection has two admissible partners. A frame's cost follows its pairs: a
-  thousand classes of one box each stay cheap (``PAIR_LIMIT``).
+  track or a detection has two admissible partners. Past ``PAIR_LIMIT`` tracks x
+  detections, the pairs come from a sweep over classes and x positions, so a frame's cost
+  follows the pairs that can match: a thousand classes of one box each, or boxes far apart,
+  stay cheap.
+* **Bounded.** No valid message costs more than ``MAX_PAIRS`` overlapping pairs (and
+  ``MAX_SWEEP`` looked at): a frame that would weigh more (thousands of boxes piled on one
+  spot: forged, never a camera) has its lowest-score detections sit that frame out
+  (``Frame.shed`` counts them); below the bounds nothing changes.
 * **Work only where there is some.** No lost track: no expiry, duplicate or coasting
   check; no tentative track: no grown boxes and no persistence rule; no free detection: no
   further stage.
@@ -32,7 +38,9 @@ from .matching import assign_pairs, iou_and_ioa, pair_iou
 TENTATIVE, TRACKED, LOST = 0, 1, 2
 VOTE_SLOTS = 4  # labels a track keeps votes for (the majority vote is exact up to this many)
 NO_CLASS = np.iinfo(np.int64).min  # an unused vote slot
-PAIR_LIMIT = 1 << 16  # tracks x detections above this: candidate pairs by class, not all at once
+PAIR_LIMIT = 1 << 12  # tracks x detections above this: candidates by class and position (a sweep)
+MAX_SWEEP = 1 << 16  # pairs a sweep may look at in one update (see shed)
+MAX_PAIRS = 1 << 14  # overlapping pairs one update weighs at most (see shed)
 
 # Columns of F (float64): Kalman mean (cx cy w h and their velocities), covariance blocks
 # pp pv vv (4 each, kalman.py), last / best / summed matched score, last matched box, vote
@@ -96,8 +104,16 @@ class Frame:
         self.boxes, self.scores, self.class_ids = boxes, scores, class_ids
         self.size = boxes[:, 2:] - boxes[:, :2]
         self.area = self.size[:, 0] * self.size[:, 1]
+        self.high_at = high
         self.high = (scores >= high).tolist()
         self.free = [True] * len(scores)
+        self.shed = 0  # detections left out by the bound on candidate pairs
+
+    def keeping(self, keep: np.ndarray) -> Frame:
+        """This frame with only the detections ``keep`` (in their order), the rest shed."""
+        out = Frame(self.boxes[keep], self.scores[keep], self.class_ids[keep], self.high_at)
+        out.shed = self.shed + len(self.scores) - len(out.scores)
+        return out
 
     def overlaps(self, boxes: np.ndarray, pad: np.ndarray | None) -> np.ndarray:
         """matching.padded_iou of ``boxes`` with these detections (their sizes kept)."""
@@ -145,7 +161,7 @@ class Association:
             a, b = np.nonzero(iou)
             v = iou[a, b]
         else:
-            a, b = _same_class_pairs(cls, f.class_ids, self.gated)
+            a, b = Sweep(f, self.gated).pairs(boxes, pad, cls)
             v = pair_iou(boxes[a], f.boxes[b], None if pad is None else pad[a])
             keep = v > 0
             a, b, v = a[keep], b[keep], v[keep]
@@ -197,18 +213,84 @@ def _pads(F: np.ndarray, Z: np.ndarray, p: Params) -> np.ndarray | None:
     return pad
 
 
-def _same_class_pairs(cls_t: np.ndarray, cls_d: np.ndarray, gated: bool) -> tuple[np.ndarray, np.ndarray]:
-    """Every (track, detection) pair of one class, without a tracks x detections matrix: a
-    thousand classes of one box each give a thousand pairs."""
-    if not gated:
-        return np.divmod(np.arange(len(cls_t) * len(cls_d)), len(cls_d))
-    order = np.argsort(cls_d, kind="stable")
-    sorted_d = cls_d[order]
-    lo = np.searchsorted(sorted_d, cls_t, "left")
-    count = np.searchsorted(sorted_d, cls_t, "right") - lo
-    a = np.repeat(np.arange(len(cls_t)), count)
-    start = np.repeat(lo - (np.cumsum(count) - count), count)
-    return a, order[start + np.arange(len(a))]
+class Sweep:
+    """The detections sorted by (class, x1), to find for each track the run of those that can
+    overlap it (same class, x ranges that meet) without a tracks x detections matrix."""
+
+    def __init__(self, frame: Frame, gated: bool) -> None:
+        m, x1 = len(frame.scores), frame.boxes[:, 0]
+        by_x = np.argsort(x1, kind="stable")
+        self.xs, rank = x1[by_x], np.empty(m, np.int64)
+        rank[by_x] = np.arange(m)
+        if gated:
+            self.labels, label = np.unique(frame.class_ids, return_inverse=True)
+        else:
+            self.labels, label = np.zeros(1, np.int64), np.zeros(m, np.int64)
+        key = label * m + rank  # unique: class first, then x1
+        self.order = np.argsort(key)
+        self.keys, self.m, self.gated = key[self.order], m, gated
+        self.widest = float(frame.size[:, 0].max()) if m else 0.0
+        self.y1, self.y2 = frame.boxes[:, 1], frame.boxes[:, 3]
+
+    def runs(self, boxes: np.ndarray, pad: np.ndarray | None, cls: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Each track's first position in ``order`` and the number of detections from there."""
+        grow = 0.0 if pad is None else 2.0 * pad[:, 0]
+        lo = np.searchsorted(self.xs, boxes[:, 0] - grow - self.widest, "left")
+        hi = np.searchsorted(self.xs, boxes[:, 2] + grow, "right")
+        at = np.zeros(len(boxes), np.int64)
+        has = np.ones(len(boxes), bool)
+        if self.gated:
+            at = np.minimum(np.searchsorted(self.labels, cls), len(self.labels) - 1)
+            has = self.labels[at] == cls
+        start = np.searchsorted(self.keys, at * self.m + lo, "left")
+        count = np.searchsorted(self.keys, at * self.m + hi, "left") - start
+        return start, np.where(has, count, 0)
+
+    def pairs(self, boxes: np.ndarray, pad: np.ndarray | None, cls: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(track, detection) of every pair the sweep finds whose y ranges meet too (a
+        superset of those with IoU > 0)."""
+        start, count = self.runs(boxes, pad, cls)
+        a = np.repeat(np.arange(len(boxes)), count)
+        pos = np.repeat(start - (np.cumsum(count) - count), count) + np.arange(len(a))
+        b = self.order[pos]
+        grow = 0.0 if pad is None else 2.0 * pad[a, 1]
+        meet = np.minimum(boxes[a, 3], self.y2[b]) - np.maximum(boxes[a, 1], self.y1[b]) + grow > 0
+        return a[meet], b[meet]
+
+    def per_detection(self, boxes: np.ndarray, pad: np.ndarray | None, cls: np.ndarray) -> np.ndarray:
+        """How many tracks' runs each detection is in."""
+        start, count = self.runs(boxes, pad, cls)
+        edges = np.zeros(self.m + 1, np.int64)
+        np.add.at(edges, start, 1)
+        np.add.at(edges, start + count, -1)
+        out = np.empty(self.m, np.int64)
+        out[self.order] = np.cumsum(edges)[: self.m]
+        return out
+
+
+def _best(scores: np.ndarray, cost: np.ndarray, budget: int) -> np.ndarray:
+    """The highest-score detections whose costs add up to at most ``budget`` (in order)."""
+    best = np.argsort(-scores, kind="stable")
+    return np.sort(best[: int(np.searchsorted(np.cumsum(cost[best]), budget, "right"))])
+
+
+def shed(F: np.ndarray, Z: np.ndarray, frame: Frame, p: Params, gated: bool) -> Frame:
+    """The frame bounded to MAX_SWEEP pairs to look at and MAX_PAIRS that overlap: past
+    either, the lowest-score detections sit this frame out, so no message costs more."""
+    if len(F) * len(frame.scores) <= PAIR_LIMIT:
+        return frame
+    boxes, pad, cls = track_boxes(F), _pads(F, Z, p), Z[:, CLS]
+    sweep = Sweep(frame, gated)
+    per = sweep.per_detection(boxes, pad, cls)
+    if per.sum() > MAX_SWEEP:
+        frame = frame.keeping(_best(frame.scores, per, MAX_SWEEP))
+        sweep = Sweep(frame, gated)
+    a, b = sweep.pairs(boxes, pad, cls)
+    overlap = pair_iou(boxes[a], frame.boxes[b], None if pad is None else pad[a]) > 0
+    real = np.bincount(b[overlap], minlength=len(frame.scores))
+    if real.sum() > MAX_PAIRS:
+        frame = frame.keeping(_best(frame.scores, real, MAX_PAIRS))
+    return frame
 
 
 def _median(x: list[float]) -> float:
@@ -407,7 +489,8 @@ def step(F, Z, frame: Frame, stamp: int, prev: int, updates: int, next_id: int, 
     """One update: valid detections (``valid``) in ``frame`` at ``stamp``, the previous stamp
     ``prev``.
 
-    Returns (F, Z, next id, ids confirmed, confirmed ids removed, rows to report, their boxes).
+    Returns (F, Z, next id, ids confirmed, confirmed ids removed, the rows to report of F
+    and of Z, their boxes, the detections shed).
     """
     # Step 1: predict to this stamp (out-of-order or repeated: nothing moves); expire lost
     # tracks before association so a stale track is never revived.
@@ -420,6 +503,7 @@ def step(F, Z, frame: Frame, stamp: int, prev: int, updates: int, next_id: int, 
             removed = Z[expired, ID]
             if len(removed):
                 F, Z = F[~expired], Z[~expired]
+    frame = shed(F, Z, frame, p, gated)
     a, relabelled = associate(F, Z, frame, p, gated, rank)
     tentative = Z[:, STATE] == TENTATIVE
     matched = np.array(a.matched, bool)
@@ -450,4 +534,4 @@ def step(F, Z, frame: Frame, stamp: int, prev: int, updates: int, next_id: int, 
     if p.c.output_box == "detection":
         on = i[:, STATE] == TRACKED
         box[on] = f[on, DET : DET + 4]
-    return F, Z, next_id, confirmed, np.concatenate((removed, dropped)), f, i, box
+    return F, Z, next_id, confirmed, np.concatenate((removed, dropped)), f, i, box, frame.shed

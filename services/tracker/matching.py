@@ -26,6 +26,7 @@ __all__ = [
 ]
 
 _NONE = np.empty(0, np.int64)
+BLOCK_LIMIT = 1 << 14  # an assignment block larger than this is split into its connected parts
 
 
 def padded_iou(a: np.ndarray, b: np.ndarray, pad: np.ndarray | None) -> np.ndarray:
@@ -52,7 +53,7 @@ def padded_iou(a: np.ndarray, b: np.ndarray, pad: np.ndarray | None) -> np.ndarr
 
 
 def pair_iou(a: np.ndarray, b: np.ndarray, pad: np.ndarray | None) -> np.ndarray:
-    """``padded_iou`` of the pairs (a[k], b[k]): equal boxes in, one IoU per pair out."""
+    """``padded_iou`` of the pairs (a[k], b[k]): equal lengths in, one IoU per pair out."""
     wh = np.minimum(a[:, 2:], b[:, 2:]) - np.maximum(a[:, :2], b[:, :2])
     size_a, size_b = a[:, 2:] - a[:, :2], b[:, 2:] - b[:, :2]
     if pad is not None:
@@ -110,11 +111,44 @@ def assign_pairs(rows: np.ndarray, cols: np.ndarray, cost: np.ndarray, thresh: f
         return r, c
     rows_ok, r_at = np.unique(r, return_inverse=True)
     cols_ok, c_at = np.unique(c, return_inverse=True)
-    sub = np.full((len(rows_ok), len(cols_ok)), float(thresh))
-    sub[r_at, c_at] = k
+    if len(rows_ok) * len(cols_ok) > BLOCK_LIMIT:  # many boxes: solve each connected part alone
+        a, b = _by_component(r_at, c_at, k, len(rows_ok), len(cols_ok), thresh)
+    else:
+        a, b = _solve(r_at, c_at, k, len(rows_ok), len(cols_ok), thresh)
+    return rows_ok[a], cols_ok[b]
+
+
+def _solve(r: np.ndarray, c: np.ndarray, cost: np.ndarray, n: int, m: int, thresh: float):
+    """The thresholded optimum of the (n, m) block holding pairs (r, c): its kept pairs."""
+    sub = np.full((n, m), float(thresh))
+    sub[r, c] = cost
     a, b = linear_sum_assignment(sub)  # rows ascending, whichever side is longer
     keep = sub[a, b] < thresh
-    return rows_ok[a[keep]], cols_ok[b[keep]]
+    return a[keep], b[keep]
+
+
+def _by_component(r: np.ndarray, c: np.ndarray, cost: np.ndarray, n: int, m: int, thresh: float):
+    """``_solve`` on each connected part of the pairs' graph: the same optimum (no pair
+    joins two parts), without an (n, m) matrix. Rows ascending."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    alone = (np.bincount(r, minlength=n)[r] == 1) & (np.bincount(c, minlength=m)[c] == 1)
+    rows, cols = [r[alone]], [c[alone]]  # a pair with no rival is in the optimum (it costs < thresh)
+    r, c, cost = r[~alone], c[~alone], cost[~alone]
+    graph = coo_matrix((np.ones(len(r)), (r, n + c)), shape=(n + m, n + m))
+    _, part = connected_components(graph, directed=False)
+    order = np.argsort(part[r], kind="stable")
+    bounds = np.flatnonzero(np.diff(part[r][order])) + 1
+    for idx in np.split(order, bounds) if len(order) else []:
+        ur, ra = np.unique(r[idx], return_inverse=True)
+        uc, ca = np.unique(c[idx], return_inverse=True)
+        a, b = _solve(ra, ca, cost[idx], len(ur), len(uc), thresh)
+        rows.append(ur[a])
+        cols.append(uc[b])
+    out_r, out_c = np.concatenate(rows), np.concatenate(cols)
+    keep = np.argsort(out_r, kind="stable")
+    return out_r[keep], out_c[keep]
 
 
 def assign(cost: np.ndarray, thresh: float) -> tuple[np.ndarray, np.ndarray]:
