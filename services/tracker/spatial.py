@@ -107,6 +107,16 @@ class Spatial:
         counts.update({cls: n for (owner, cls), n in fusion.unique_counts().items() if owner == camera_id})
         return counts
 
+    def forget(self, camera_id: str) -> None:
+        """A camera the tracker forgot (silent too long, live flow): its 3D state goes with it, so
+        that cameras that come and go cannot grow it. Its objects' tracks were ended before
+        (their end events), so the fusion holds nothing of it any more."""
+        self.motion.pop(camera_id, None)
+        self.frames.pop(camera_id, None)
+        self._classes.pop(camera_id, None)
+        for key in [k for k in self._last if k[0] == camera_id]:
+            del self._last[key]
+
     def reset(self) -> None:
         """Restart the cross-camera unique counts; objects still in view count again when next seen."""
         for fusion in self.fusions.values():

@@ -11,7 +11,9 @@ import numpy as np
 
 from services.monitor.run_summary import object_events, unique_total
 from services.tracker.fusion import CameraFusion
+from services.tracker.spatial import Spatial
 from services.up.verdict import problems, verdict
+from tests import samples
 
 MS = 1_000_000
 
@@ -116,3 +118,19 @@ def test_what_an_event_says_does_not_depend_on_when_it_is_published():
     assert (late_b.kind, late_b.cameras) == ("update", ("camA", "camB"))
     assert (late_a.kind, late_a.object_id, late_a.cameras) == ("new", 0, ("camA",))
     assert f.event("camA", 1, "end", 200 * MS).cameras == ("camA", "camB")
+
+
+def test_a_forgotten_camera_leaves_no_3d_state():
+    spatial = Spatial()
+    for n in range(50):  # cameras that come, are tracked, end and are forgotten
+        cam = f"cam{n}"
+        msg = samples.detections(
+            [samples.person([10, 10, 50, 150], position_m=[3.0, 0.0, 0.9], position_frame="base_link")], cam, 0, 1
+        )
+        tracks = [samples.track(1, [10, 10, 50, 150])]
+        spatial.on_tracks(msg, tracks)
+        spatial.on_event(samples.event("new", 1, cam, 0, 1))
+        spatial.on_event(samples.event("end", 1, cam, 0, 1))
+        spatial.forget(cam)
+    assert not spatial.motion and not spatial.frames and not spatial._classes and not spatial._last
+    assert len(spatial.fusions["base_link"]) == 0
