@@ -18,14 +18,13 @@ from services.camera.lossless import EXIT_NO_CONSUMER, LosslessSender, ResumeSta
 from services.camera.rgbd_publish import RGBDPublisher, parse_camera_info, parse_extrinsics
 from services.camera.snapshots import Snapshots, encode_header
 from services.sources.media_time import MediaTime
+from services.sources.read_faults import ReadFaults
 from services.sources.rejects import Rejected
 from services.sources.rgbd import intrinsics_from
 from services.sources.ros2_cdr import MAX_SIDE, checked_intrinsics
 from services.sources.source import (
     EndOfStream,
     SourceError,
-    VideoSource,
-    backoff_delays,
     open_source,
     redact,
     sleep_until,
@@ -212,7 +211,7 @@ class Camera:
         """Frames made in all runs (a loop starts seq again): what --max-frames counts."""
         self.run_over = False
         """Lossless, looping: the source reached its end; the next run starts once all are retired."""
-        self._backoff = backoff_delays(0.5, s.reconnect_max_s)
+        self.faults = ReadFaults(self.svc, source, s.reconnect_max_s, self.sleep_until)
         self.size = resize_of(s.resize)
         k = self.svc.keys
         # Live-flow semantics as Service.publisher gives them (express, drop rather than queue),
@@ -249,7 +248,7 @@ class Camera:
     def read(self) -> np.ndarray | None:
         """The next image, or None at the end of the source (or of its run, when looping)."""
         s, src = self.s, self.source
-        self._backoff = backoff_delays(0.5, s.reconnect_max_s)
+        self.faults.start()
         while not self.svc.stop_event.is_set():
             if self._finite_limit_reached():
                 return None
@@ -259,11 +258,11 @@ class Camera:
                 img = src.read()
                 self._read_monotonic_ns = time.monotonic_ns()  # when it came: a live image's time
                 self.read_index += 1
-                self._mirror_side_rejects()
+                self.faults.mirror()
                 return img
             except Rejected as exc:  # dropped at the source's validation boundary: the next one
                 self.read_index += 1
-                self._count_rejected(exc)
+                self.faults.rejected(exc)
             except EndOfStream:
                 # A loop that yields nothing (start past the end) would spin: end instead.
                 if not s.loop or src.info.frame_count is None or self.read_index == s.start_frame:
@@ -273,41 +272,9 @@ class Camera:
                     return None
                 self.next_run()
             except SourceError as exc:
-                if self._source_failed(exc):
+                if self.faults.failed(exc):
                     return None
         return None
-
-    def _source_failed(self, exc: SourceError) -> bool:
-        """Count a failed read; a stream or webcam is reopened after the next backoff delay.
-        True when reading must end: stopped, or a corrupt file (it stays corrupt: no spinning)."""
-        src = self.source
-        self.svc.counters["source_errors"] += 1
-        self.svc.info["last_error"] = str(exc)
-        self.svc.warn.warning("source", f"source error: {exc}")
-        if isinstance(src, VideoSource) and src.kind in ("stream", "webcam"):
-            if self.sleep_until(time.monotonic() + next(self._backoff)):
-                return True
-            try:
-                src.reopen()
-                self.svc.counters["reconnects"] += 1
-                self._backoff = backoff_delays(0.5, self.s.reconnect_max_s)
-            except SourceError as again:
-                self.svc.info["last_error"] = str(again)
-        elif src.info.kind == "file":
-            self.svc.state = "error"
-            return True
-        return False
-
-    def _mirror_side_rejects(self) -> None:
-        """The source's own count of what it refused on the side (depth, camera_info, records)."""
-        side = getattr(self.source, "rejects", None)
-        if side is not None:
-            self.svc.counters.update(side.counts)
-
-    def _count_rejected(self, exc: Rejected) -> None:
-        self.svc.counters[exc.counter] += 1
-        self.svc.warn.warning(exc.counter, str(exc))
-        self._mirror_side_rejects()
 
     def next_run(self) -> None:
         """A looping source starts a new run at each loop: seqs, media time and counts start again."""
