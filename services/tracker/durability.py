@@ -121,7 +121,7 @@ class CheckpointFile:
         if "run_id" not in old or "cameras" not in old:
             raise StateFileError("older layout without a run id")
         if old.get("spatial"):  # pickled: never unpickled, whoever wrote the folder
-            return self._refuse("version 1 with pickled 3D state")
+            return self._refuse("unknown version 1 layout with pickled 3D state")
         try:
             value = msgspec.convert(
                 {"run_id": old["run_id"], "event_id": old.get("event_id", 0), "cameras": old["cameras"]},
