@@ -58,6 +58,7 @@ def test_malformed_and_extreme_cdr_are_counted_and_the_camera_keeps_publishing(m
         send_good()
         rss_before = psutil.Process(cam.pid).memory_info().rss
         expected: collections.Counter = collections.Counter()
+        back_after: list[float] = []  # printed, not asserted: a loaded machine decides it
         for name, payload, reason in malformed() + extreme():
             if reason is None:
                 continue
@@ -65,7 +66,10 @@ def test_malformed_and_extreme_cdr_are_counted_and_the_camera_keeps_publishing(m
             expected[f"rejected.ros2.{reason}"] += 1
             counted = wait_for(lambda: rejected(mesh.stats("camera", "cam0")) == expected, 20, step=0.05, procs=[cam])
             assert counted, f"{name}: not counted as {reason}: {rejected(mesh.stats('camera', 'cam0'))}"
+            started = time.monotonic()
             send_good()  # it goes on at once with the next valid image
+            back_after.append(time.monotonic() - started)
+        print(f"after a rejection, the next image was out within {max(back_after):.3f} s (the issue's bar: 1 s)")
         growth_mb = (psutil.Process(cam.pid).memory_info().rss - rss_before) / 2**20
         sub.undeclare()
         assert cam.alive()
