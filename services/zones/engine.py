@@ -344,6 +344,42 @@ class ZoneEngine:
         gauges = {f"zone.{z}.occupancy.{label}": float(n) for (z, label), n in sorted(self.occupancy().items())}
         return counters, gauges
 
+    # checkpoints ---------------------------------------------------------------------------------
+    def to_state(self) -> dict:
+        """The engine's memory as builtins (a tracker checkpoint holds it; no pickle)."""
+        return {
+            "stays": [
+                [name, list(key), st.label, list(st.observer), st.inside, st.differs_since, st.entered_ns,
+                 st.ever_entered, st.loitered]
+                for (name, key), st in self.stays.items()
+            ],
+            "sides": [
+                [name, list(key), list(sd.observer), sd.side, list(sd.last) if sd.last else None, sorted(sd.counted)]
+                for (name, key), sd in self.sides.items()
+            ],
+            "present": [[cam, sorted(tracks)] for cam, tracks in self.present.items()],
+            "speeds": [[list(key), *value] for key, value in self.speeds.items()],
+            "object_of": [[cam, track, obj] for (cam, track), obj in self.object_of.items()],
+            "entered": [[z, label, n] for (z, label), n in self.entered.items()],
+            "crossed": [[ln, d, label, n] for (ln, d, label), n in self.crossed.items()],
+        }  # fmt: skip
+
+    def restore(self, state: dict) -> None:
+        """Carry on from ``to_state``'s output (of an engine with the same zones and lines)."""
+        self.stays = {
+            (name, tuple(key)): _Stay(label, (obs[0], obs[1]), inside, since, entered, ever, loitered)
+            for name, key, label, obs, inside, since, entered, ever, loitered in state["stays"]
+        }
+        self.sides = {
+            (name, tuple(key)): _Side((obs[0], obs[1]), side, tuple(last) if last else None, set(counted))
+            for name, key, obs, side, last, counted in state["sides"]
+        }
+        self.present = {cam: set(tracks) for cam, tracks in state["present"]}
+        self.speeds = {tuple(key): (x, y, stamp, speed) for key, x, y, stamp, speed in state["speeds"]}
+        self.object_of = {(cam, track): obj for cam, track, obj in state["object_of"]}
+        self.entered = Counter({(z, label): n for z, label, n in state["entered"]})
+        self.crossed = Counter({(ln, d, label): n for ln, d, label, n in state["crossed"]})
+
     # helpers -----------------------------------------------------------------------------------------
     def _ground_point(self, camera_id: str, s: Sighting) -> tuple[str, tuple[float, float, float]] | None:
         if s.position is not None and s.position_frame:

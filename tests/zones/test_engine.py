@@ -182,3 +182,22 @@ def test_the_bench_row_counts_the_same_zones_it_times():
     eng = ZoneEngine(parse_zone_settings(bench._zone_tables()))
     events = [e for i, f in enumerate(bench._frames(300)) for e in eng.update("cam0", i, i * 33_333_333, f)]
     assert {e.kind for e in events} >= {"enter", "exit", "cross"}
+
+
+def test_an_engine_restored_from_its_checkpoint_carries_on_as_if_never_stopped():
+    """The tracker checkpoints the engine: a run cut in two, the second half on a restored engine
+    built anew, gives the same events and counts as the run in one go."""
+    import msgspec
+
+    zones = [{"name": "bay", "camera": "cam0", "polygon": SQUARE, "inertia_s": 0.2, "loiter_s": 1}]
+    frames = walk([50 + 20 * i for i in range(20)]) + walk([400 - 20 * i for i in range(20)], track=2) + [[]]
+    whole = engine(zones, [LINE])
+    expected = run(whole, frames)
+    first, cut = engine(zones, [LINE]), 23
+    events = [e for i, f in enumerate(frames[:cut]) for e in first.update("cam0", i, i * STEP_NS, f)]
+    saved = msgspec.msgpack.decode(msgspec.msgpack.encode(first.to_state()))  # as a checkpoint file holds it
+    second = engine(zones, [LINE])
+    second.restore(saved)
+    events += [e for i, f in enumerate(frames[cut:], cut) for e in second.update("cam0", i, i * STEP_NS, f)]
+    assert events == expected and len(expected) >= 4
+    assert second.status_counts() == whole.status_counts()
