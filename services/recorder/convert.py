@@ -212,6 +212,16 @@ class Mirror:
             )
         self._log(self._channel(topic, "json", schema, {}), json.dumps(obj).encode(), log_ns)
 
+    def count_into(self, counters: dict[str, int]) -> None:
+        """The Mirror's own counts into a Status' counters (team names: rejected.zenoh.*, evicted.*)."""
+        for name, value in (
+            ("rejected.zenoh.undecodable", self.undecodable),
+            ("unknown_encoding", self.foreign),
+            ("evicted.cameras", self.evicted),
+        ):
+            if value:
+                counters[name] = value
+
     def frame_id(self, camera_id: str) -> str:
         return optical_frame_id(camera_id)
 

@@ -97,7 +97,11 @@ class FoxgloveBridge:
         self.mirror = LiveMirror(self.ctx, s.images, s.jpeg_quality, s.ros_distro, json_channels=True)
         self.url = f"ws://{s.host}:{port}"
         self.svc.info.update(url=self.url)
-        self.tap = Tap(self.svc, s.keys or [f"{s.prefix}/**"], self.mirror.handle, s.queue)
+        self.tap = Tap(self.svc, s.keys or [f"{s.prefix}/**"], self._convert, s.queue)
+
+    def _convert(self, key: str, encoding: str, payload: bytes, recv_ns: int) -> None:
+        self.mirror.handle(key, encoding, payload, recv_ns)
+        self.mirror.count_into(self.svc.counters)
 
     def run(self) -> int:
         self.svc.ready()

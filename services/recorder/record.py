@@ -209,6 +209,7 @@ class Recorder:
         self.mirror.handle(key, encoding, payload, recv_ns)
         self.svc.counters["written"] += 1
         self.svc.counters["channel_messages"] += self.mirror.logged - before
+        self.mirror.count_into(self.svc.counters)
         missed = max(0, self.mirror.missed - self.dropped_frames)  # lost before reaching us
         if missed != self.svc.counters.get("frames_missed", 0):
             self.svc.counters["frames_missed"] = missed

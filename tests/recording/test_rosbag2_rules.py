@@ -163,6 +163,7 @@ def test_the_default_recording_is_a_ros2_bag_by_rosbag2s_rules(mesh, tmp_path, s
     least = 2 * FRAMES + 2  # the results, the event and the foreign message, at least
     for name in names:
         wait_for(lambda name=name: written_all(mesh, name, least), 20, what=f"{name} writes what it received")
+    assert mesh.stats("tool", "rec-file").counters.get("unknown_encoding", 0) >= 1  # counted, not recorded
     for rec in recorders:
         rec.popen.send_signal(signal.SIGINT)
     for rec in recorders:
