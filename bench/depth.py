@@ -1,9 +1,11 @@
 """What 3D costs per frame, 20 detections: ours with depth against the same frame without it.
 
 Detector: building and encoding a frame's Detections (the anchor), against the same plus the
-3D hook (``services/detector/localize.py``: pair by stamp, decode the DepthFrame held from a real
-Zenoh session, robust depth for every box, undistort, back-project, extrinsics). Tracker: the
-3D step (``services/tracker/spatial.py``: positions and velocities of 20 tracks, the cross-camera
+3D hook (``services/detector/localize.py``: pair by stamp, decode the DepthFrame held from a
+real Zenoh session, robust depth for every box, undistort, back-project, extrinsics); and the
+hook side by side with the bare localisation core (``shared.geometry.localize`` on the same
+boxes and depth image), so that what the hook adds around the core shows. Tracker: the 3D step
+(``services/tracker/spatial.py``: positions and velocities of 20 tracks, the cross-camera
 fusion) on its own, as the time it adds to a frame. Times are this thread's CPU time
 (``time.thread_time``): on a shared, loaded machine wall time mostly measures the wait for a
 core. Interleaved reps; medians; target: 3D adds at most 0.5 ms a frame, detector and tracker
@@ -16,6 +18,7 @@ from __future__ import annotations
 
 import time
 
+import msgspec
 import numpy as np
 import zenoh
 
@@ -23,7 +26,7 @@ from bench.common import Row, interleaved, median
 from services.detector.localize import DepthLocalizer
 from services.tracker.spatial import Spatial
 from shared import messages as m
-from shared.geometry import Intrinsics
+from shared.geometry import Intrinsics, StaticTransform, localize
 from shared.procs import free_port, wait_for
 from shared.service import Service
 from shared.settings import CommonSettings
@@ -61,13 +64,13 @@ def _send(session: zenoh.Session, depth: np.ndarray) -> None:
         width=640,
         height=480,
         encoding="16UC1",
-        data=memoryview(depth).cast("B"),
+        data=depth.data.cast("B"),
     )
     session.put(
         "vm/cam0/depth",
         m.encode(msg),
         encoding=m.DepthFrame.wire_encoding(),
-        attachment=m.encode(m.FrameHeader(0, STAMP, "", "")),
+        attachment=msgspec.msgpack.encode(m.FrameHeader(0, STAMP, "", "")),  # as m.encode, which types only Messages
     )
 
 
@@ -80,7 +83,7 @@ def run(quick: bool = False) -> list[Row]:
     loc = DepthLocalizer(session, svc, [f"cam0={EXTRINSICS}"])
     try:
         _send(session, depth)
-        wait_for(lambda: "cam0" in loc.infos and len(loc.pairers.get("cam0", ())), 5, 0.01, what="the depth")
+        wait_for(lambda: "cam0" in loc.infos and len(loc.pairers.get("cam0") or ()), 5, 0.01, what="the depth")
         probe = _detections(boxes, STAMP)
         loc.fill(probe)
         assert all(d.position_m is not None for d in probe.detections), "3D hook did not run"
@@ -97,7 +100,16 @@ def run(quick: bool = False) -> list[Row]:
 
             return once
 
-        det = interleaved({"with 3D": detector(True), "without 3D": detector(False)}, reps)
+        transform = StaticTransform.parse(EXTRINSICS, "base_link", "cam0_optical_frame")
+
+        def core() -> float:
+            """The bare localisation core on the same boxes and depth: no pairing, no decode."""
+            t0 = time.thread_time()
+            for _ in range(inner):
+                localize(boxes, depth, INTR, scale_m=0.001, transform=transform)
+            return (time.thread_time() - t0) / inner * 1e3
+
+        det = interleaved({"with 3D": detector(True), "without 3D": detector(False), "core": core}, reps)
         located = _detections(boxes, STAMP)
         loc.fill(located)
         tracker_ms = _tracker_step_ms(located, reps, inner)
@@ -105,7 +117,7 @@ def run(quick: bool = False) -> list[Row]:
         loc.close()
         svc.close()
         session.close()
-    ours, anchor = median(det["with 3D"]), median(det["without 3D"])
+    ours, anchor, bare = median(det["with 3D"]), median(det["without 3D"]), median(det["core"])
     added = ours - anchor + median(tracker_ms)
     rows = [
         Row(
@@ -117,6 +129,15 @@ def run(quick: bool = False) -> list[Row]:
             "ms",
             note="3D: pair + decode depth + robust depth + undistort + extrinsics",
             samples={k: [round(v, 4) for v in vs] for k, vs in det.items()},
+        ),
+        Row(
+            BENCH,
+            f"detector 3D hook, {N_DETECTIONS} dets",
+            ours - anchor,
+            bare,
+            "the bare localisation core (shared.geometry.localize)",
+            "ms",
+            note="the hook's share beyond the core: pairing, decoding the DepthFrame, filling the detections",
         ),
         Row(
             BENCH,

@@ -39,8 +39,9 @@ class DepthPairer:
         if tolerance_ns is not None and tolerance_ns < 0:
             raise ValueError("tolerance_ns must be >= 0")
         self.tolerance_ns = tolerance_ns
-        self._held: deque[tuple[int, int, int, bool, Any]] = deque(maxlen=keep)
+        self._held: deque[tuple[int, int | None, int | None, bool, Any]] = deque(maxlen=keep)
         self._colour_stamps: deque[int] = deque(maxlen=period_samples + 1)
+        self._period: int | None = None  # of the stamps held, until one more comes
         self.misses: Counter[str] = Counter()
         self.paired = 0
 
@@ -57,9 +58,11 @@ class DepthPairer:
 
     def period_ns(self) -> int:
         """The colour frame period: the median interval of the stamps ``pair`` has seen."""
-        stamps = sorted(self._colour_stamps)
-        gaps = sorted(b - a for a, b in itertools.pairwise(stamps) if b > a)
-        return gaps[len(gaps) // 2] if gaps else DEFAULT_PERIOD_NS
+        if self._period is None:
+            stamps = sorted(self._colour_stamps)
+            gaps = sorted(b - a for a, b in itertools.pairwise(stamps) if b > a)
+            self._period = gaps[len(gaps) // 2] if gaps else DEFAULT_PERIOD_NS
+        return self._period
 
     def tolerance(self) -> int:
         return self.tolerance_ns if self.tolerance_ns is not None else self.period_ns() // 2
@@ -69,6 +72,7 @@ class DepthPairer:
         stamp_ns = int(stamp_ns)
         if not self._colour_stamps or stamp_ns != self._colour_stamps[-1]:
             self._colour_stamps.append(stamp_ns)
+            self._period = None
         if not self._held:
             return self._miss("missing", 0)
         d_stamp, d_w, d_h, empty, item = min(self._held, key=lambda held: abs(held[0] - stamp_ns))

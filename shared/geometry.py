@@ -72,16 +72,25 @@ class Intrinsics:
 
     @property
     def matrix(self) -> np.ndarray:
-        """K, 3x3."""
-        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+        """K, 3x3 (read-only, built once: every frame's undistortion uses it)."""
+        return self._arrays()[0]
 
     @property
     def coefficients(self) -> np.ndarray:
-        """D padded to its model's length (empty for ``none`` or all zeros)."""
-        n = DISTORTION_MODELS[self.distortion_model]
-        if n == 0 or not any(self.d):
-            return np.zeros(0)
-        return np.array(list(self.d) + [0.0] * (n - len(self.d)), np.float64)
+        """D padded to its model's length (empty for ``none`` or all zeros); read-only."""
+        return self._arrays()[1]
+
+    def _arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        cached = self.__dict__.get("_cached_arrays")
+        if cached is None:
+            k = np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+            n = DISTORTION_MODELS[self.distortion_model]
+            d = np.zeros(0) if n == 0 or not any(self.d) else np.array([*self.d, *[0.0] * (n - len(self.d))])
+            k.setflags(write=False)
+            d.setflags(write=False)
+            cached = (k, d)
+            object.__setattr__(self, "_cached_arrays", cached)  # frozen: a cache, not a field
+        return cached
 
     def scaled(self, width: int, height: int) -> Intrinsics:
         """The same lens for an image resized to ``width`` x ``height``."""
@@ -130,16 +139,17 @@ def _implausible(intr: Intrinsics) -> str | None:
     return None
 
 
-_UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT, 20, 0.0)
+_UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 1e-4)
 
 
 def undistort(points_px: np.ndarray, intr: Intrinsics) -> np.ndarray:
     """Normalised image coordinates (x/z, y/z) of pixel positions, shape (N, 2), lens undone.
 
     Without distortion this is exact ((u - cx) / fx, ...); with it, OpenCV's iterative
-    inversion, 20 iterations (its default of 5 leaves up to a tenth of a pixel at the edges of
-    a moderate lens; 20 leave under 0.01 pixel at 96 degrees of view of a strong
-    rational_polynomial lens, tested against cv2.projectPoints)."""
+    inversion, until a point reprojects within 1e-4 pixel or after 20 iterations (its default
+    of 5 fixed iterations leaves up to a tenth of a pixel at the edges of a moderate lens; this
+    leaves under 0.01 pixel at 96 degrees of view of a strong rational_polynomial lens, tested
+    against cv2.projectPoints, at about a third of the cost of 20 fixed iterations)."""
     pts = np.asarray(points_px, np.float64).reshape(-1, 2)
     dist = intr.coefficients
     if dist.size == 0 or len(pts) == 0:
@@ -173,35 +183,78 @@ def box_depths(
     if n == 0:
         return np.zeros(0), np.zeros(0)
     h, w = depth.shape[:2]
-    centre = (boxes[:, :2] + boxes[:, 2:]) / 2  # (n, 2): x, y
-    half = (boxes[:, 2:] - boxes[:, :2]) * (central / 2)  # (n, 2)
-    steps = (np.arange(grid) + 0.5) / grid * 2 - 1  # -1..1, cell centres
-    lattice = (centre[:, :, None] + half[:, :, None] * steps).astype(np.int64)  # (n, 2, grid)
-    np.clip(lattice, 0, np.array([[w - 1], [h - 1]]), out=lattice)
-    index = lattice[:, 1, :, None] * w + lattice[:, 0, None, :]  # (n, grid, grid) flat pixel index
+    # At 20 boxes a frame the cost is the number of numpy calls, not the samples
+    # (bench/depth.py): each step is one array operation for all boxes at once.
+    lattice = (boxes @ _lattice_weights(grid, central)).astype(np.intp)  # (n, 2 * grid): xs, then ys
+    np.minimum(np.maximum(lattice, 0, out=lattice), _lattice_bounds(grid, w, h), out=lattice)
+    index = lattice[:, grid:, None] * w + lattice[:, None, :grid]  # (n, grid, grid) flat pixel index
     # Work in the image's own units (uint16 sorts fast); metres only at the end.
-    raw = np.ravel(depth)[index.reshape(n, -1)]
+    raw = depth.reshape(-1)[index.reshape(n, -1)]  # a copy: sorted in place below
     sentinel: int | np.float32
+    highest: float
     if raw.dtype.kind in "ui":
-        sentinel = np.iinfo(raw.dtype).max
-        valid = (raw >= max(1, math.ceil(min_m / scale_m))) & (raw <= math.floor(max_m / scale_m))
+        sentinel = _int_max(raw.dtype)
+        highest = math.floor(max_m / scale_m)
+        valid = (raw >= max(1, math.ceil(min_m / scale_m))) & (raw <= highest)
     else:  # NaN compares False: invalid
         raw, sentinel = raw.astype(np.float32), np.float32(np.inf)
-        valid = (raw >= np.float32(min_m / scale_m)) & (raw <= np.float32(max_m / scale_m))
+        highest = max_m / scale_m
+        valid = (raw >= np.float32(min_m / scale_m)) & (raw <= np.float32(highest))
     count = valid.sum(axis=1)
-    ordered = np.sort(np.where(valid, raw, sentinel), axis=1)
+    raw[~valid] = sentinel
+    raw.sort(axis=1)  # the valid readings first, in order, then the sentinels
+    samples = raw.shape[1]
     rows = np.arange(n)
-    lo = ordered[rows, np.maximum(count - 1, 0) // 2].astype(np.float64)
-    hi = ordered[rows, np.minimum(count // 2, ordered.shape[1] - 1)].astype(np.float64)
+    # The median of the first ``count``; rows with too few are masked by ``ok`` below.
+    med_raw = (raw[rows, (count - 1) // 2].astype(np.float64) + raw[rows, count // 2]) * 0.5
     ok = count >= min_valid
-    med_raw = np.where(ok, (lo + hi) / 2, 0.0)
     band = np.maximum(0.05 * med_raw, 0.05 / scale_m)[:, None]
-    inliers = ((ordered >= med_raw[:, None] - band) & (ordered <= med_raw[:, None] + band) & (ordered != sentinel)).sum(
-        axis=1
-    )
+    inside = (raw >= med_raw[:, None] - band) & (raw <= med_raw[:, None] + band)
+    if highest * 1.05 + 0.05 / scale_m >= sentinel:  # a sentinel could fall in a band
+        inside &= raw != sentinel
     med = np.where(ok, med_raw * scale_m, np.nan)
-    conf = np.where(ok, inliers / raw.shape[1], 0.0)
+    conf = np.where(ok, inside.sum(axis=1) / samples, 0.0)
     return med, conf
+
+
+_WEIGHTS: dict[tuple[int, float], np.ndarray] = {}
+_BOUNDS: dict[tuple[int, int, int], np.ndarray] = {}
+_INT_MAX: dict[np.dtype, int] = {}
+
+
+def _lattice_weights(grid: int, central: float) -> np.ndarray:
+    """(4, 2 * grid): ``boxes @`` it gives each box's lattice, x coordinates then y. A lattice
+    point is ``x1 + (x2 - x1) * f`` with f the cell centres across the central fraction."""
+    weights = _WEIGHTS.get((grid, central))
+    if weights is None:
+        f = 0.5 + ((np.arange(grid) + 0.5) / grid * 2 - 1) * (central / 2)
+        weights = np.zeros((4, 2 * grid))
+        weights[0, :grid], weights[2, :grid] = 1 - f, f  # x from x1, x2
+        weights[1, grid:], weights[3, grid:] = 1 - f, f  # y from y1, y2
+        _WEIGHTS[(grid, central)] = weights
+    return weights
+
+
+def _lattice_bounds(grid: int, w: int, h: int) -> np.ndarray:
+    bounds = _BOUNDS.get((grid, w, h))
+    if bounds is None:
+        bounds = _BOUNDS[(grid, w, h)] = np.repeat([w - 1, h - 1], grid)
+    return bounds
+
+
+def _int_max(dtype: np.dtype) -> int:
+    """The largest value of an integer dtype (np.iinfo, cached: it costs more than the sort)."""
+    top = _INT_MAX.get(dtype)
+    if top is None:
+        top = _INT_MAX[dtype] = int(np.iinfo(dtype).max)
+    return top
+
+
+_CX, _CY = (0.5, 0.0, 0.5, 0.0), (0.0, 0.5, 0.0, 0.5)
+_X1, _Y1, _X2, _Y2 = (1.0, 0.0, 0.0, 0.0), (0.0, 1.0, 0.0, 0.0), (0.0, 0.0, 1.0, 0.0), (0.0, 0.0, 0.0, 1.0)
+_EDGE_POINTS = np.array([_CX, _CY, _X1, _CY, _X2, _CY, _CX, _Y1, _CX, _Y2]).T
+"""``boxes @`` it: each box's centre and the midpoints of its left, right, top and bottom edges,
+as x, y pairs (all linear in x1, y1, x2, y2)."""
 
 
 def back_project(boxes: np.ndarray, z: np.ndarray, intr: Intrinsics) -> tuple[np.ndarray, np.ndarray]:
@@ -212,17 +265,13 @@ def back_project(boxes: np.ndarray, z: np.ndarray, intr: Intrinsics) -> tuple[np
     between the top and bottom ones (a fronto-parallel object). NaN depth gives NaN rows."""
     boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
     n = len(boxes)
-    x1, y1, x2, y2 = boxes.T
-    cx, cy = (x1 + x2) / 2, (y1 + y2) / 2
-    pts = np.empty((n, 5, 2))
-    pts[:, :, 0] = np.column_stack((cx, x1, x2, cx, cx))
-    pts[:, :, 1] = np.column_stack((cy, cy, cy, y1, y2))
-    norm = undistort(pts.reshape(-1, 2), intr).reshape(n, 5, 2)
+    norm = undistort((boxes @ _EDGE_POINTS).reshape(-1, 2), intr).reshape(n, 5, 2)
     z = np.asarray(z, np.float64).reshape(n)
-    centre = np.column_stack((norm[:, 0, 0] * z, norm[:, 0, 1] * z, z))
-    width = np.hypot(*(norm[:, 2] - norm[:, 1]).T) * z
-    height = np.hypot(*(norm[:, 4] - norm[:, 3]).T) * z
-    return centre, np.column_stack((width, height))
+    centre = np.empty((n, 3))
+    centre[:, :2] = norm[:, 0] * z[:, None]
+    centre[:, 2] = z
+    spans = norm[:, 2::2] - norm[:, 1::2]  # (n, 2, 2): right - left, bottom - top midpoints
+    return centre, np.sqrt(np.einsum("ijk,ijk->ij", spans, spans)) * z[:, None]
 
 
 def quaternion_from_rpy(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
@@ -355,6 +404,7 @@ def localize(
     frame = optical_frame
     if transform is not None:
         centre, frame = transform.apply(centre), transform.parent_frame
-    # Never a non-finite position or size: a row that is not finite throughout is not valid.
-    valid = np.isfinite(z) & np.isfinite(centre).all(axis=1) & np.isfinite(size).all(axis=1)
+    # Never a non-finite position or size: a row that is not finite throughout is not valid
+    # (a sum is finite only when every term is).
+    valid = np.isfinite(centre.sum(axis=1) + size.sum(axis=1))
     return Localized(centre, size, conf, valid, frame)

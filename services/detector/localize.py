@@ -21,14 +21,13 @@ non-finite row valid. Per-camera state is bounded (``evicted.depth_cameras``,
 from __future__ import annotations
 
 import threading
-from collections import Counter
 from dataclasses import dataclass, field
 
 import numpy as np
 import zenoh
 
 from shared import messages as m
-from shared.depth_pairing import REASONS, DepthPairer, Pairing
+from shared.depth_pairing import DepthPairer, Pairing
 from shared.geometry import Intrinsics, StaticTransform, localize
 from shared.handlers import BoundedMap
 from shared.service import Service
@@ -119,7 +118,6 @@ class DepthLocalizer:
         self.extrinsics = parse_extrinsics(list(extrinsics), base_frame)
         self.tolerance_ns = None if tolerance_ms is None else int(tolerance_ms * 1e6)
         self.lock = threading.Lock()
-        self._retired: Counter[str] = Counter()  # the counts of evicted pairers
         self.pairers: BoundedMap[str, DepthPairer] = BoundedMap(max_cameras, on_evict=self._pairer_evicted)
         self.cameras: BoundedMap[str, CameraGeometry] = BoundedMap(max_cameras, on_evict=self._camera_evicted)
         k = svc.keys
@@ -134,10 +132,8 @@ class DepthLocalizer:
         with self.lock:
             return {camera_id: geo.info for camera_id, geo in self.cameras.items()}
 
-    def _pairer_evicted(self, _camera_id: str, pairer: DepthPairer) -> None:
+    def _pairer_evicted(self, _camera_id: str, _pairer: DepthPairer) -> None:
         self.svc.counters["evicted.depth_cameras"] += 1
-        self._retired["paired"] += pairer.paired
-        self._retired.update(pairer.misses)
 
     def _camera_evicted(self, _camera_id: str, _geo: CameraGeometry) -> None:
         self.svc.counters["evicted.camera_infos"] += 1
@@ -186,14 +182,18 @@ class DepthLocalizer:
             if pairer is None:
                 pairer = self.pairers[msg.camera_id] = DepthPairer(self.tolerance_ns)
             pairing = pairer.pair(msg.stamp_ns, msg.width, msg.height)
-        try:
-            self._fill(msg, pairer, pairing, geo)
-        finally:
-            self._count(geo is None)
+            # The counts follow the pairers' own (a rejection below moves one from paired).
+            c = self.svc.counters
+            c[f"depth_{pairing.reason}" if pairing.reason else "depth_paired"] += 1
+            if geo is None:
+                c["depth_no_camera_info"] += 1
+        self._fill(msg, pairer, pairing, geo)
 
     def _reject(self, pairer: DepthPairer, pairing: Pairing, reason: str) -> None:
         with self.lock:
             pairer.reject(pairing, reason)
+            self.svc.counters["depth_paired"] -= 1
+            self.svc.counters[f"depth_{reason}"] += 1
 
     def _fill(self, msg: m.Detections, pairer: DepthPairer, pairing: Pairing, geo: CameraGeometry | None) -> None:
         if pairing.depth is None:
@@ -221,29 +221,16 @@ class DepthLocalizer:
         )
         if not loc.valid.any() and not _any_reading(image):  # the whole image only when no box had depth
             return self._reject(pairer, pairing, "all_zeros")
-        rows = zip(
-            msg.detections, loc.position_m.tolist(), loc.size_m.tolist(), loc.confidence.tolist(), loc.valid.tolist()
-        )
-        for det, position, size, confidence, valid in rows:
-            if valid:
-                det.position_m, det.size_m, det.position_frame = position, size, loc.frame
-                det.depth_confidence = float(confidence)
+        rows = np.flatnonzero(loc.valid)
+        table = np.concatenate((loc.position_m[rows], loc.size_m[rows], loc.confidence[rows, None]), axis=1).tolist()
+        for i, row in zip(rows.tolist(), table):
+            det = msg.detections[i]
+            det.position_m, det.size_m, det.position_frame, det.depth_confidence = row[:3], row[3:5], loc.frame, row[5]
         return None
 
     def transform(self, geo: CameraGeometry) -> StaticTransform | None:
         """The detector's extrinsics for this camera, else those the camera publishes."""
         return self.extrinsics.get(geo.info.camera_id) or self.extrinsics.get("*") or geo.transform
-
-    def _count(self, no_camera_info: bool) -> None:
-        c = self.svc.counters
-        with self.lock:
-            pairers = list(self.pairers.values())
-            if no_camera_info:
-                c["depth_no_camera_info"] += 1
-            retired = dict(self._retired)
-        c["depth_paired"] = retired.get("paired", 0) + sum(p.paired for p in pairers)
-        for reason in REASONS:
-            c[f"depth_{reason}"] = retired.get(reason, 0) + sum(p.misses[reason] for p in pairers)
 
     def close(self) -> None:
         """Undeclare its subscribers."""
