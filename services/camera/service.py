@@ -260,9 +260,8 @@ class Camera:
                 self.read_index += 1
                 self.faults.mirror()
                 return img
-            except Rejected as exc:  # dropped at the source's validation boundary: the next one
-                self.read_index += 1
-                self.faults.rejected(exc)
+            except Rejected as exc:  # dropped at the source's boundary: the next one (a refused
+                self.faults.rejected(exc)  # record has no index: seek and seqs count frames)
             except EndOfStream:
                 # A loop that yields nothing (start past the end) would spin: end instead.
                 if not s.loop or src.info.frame_count is None or self.read_index == s.start_frame:

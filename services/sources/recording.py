@@ -223,12 +223,19 @@ class RecordingSource(Source):
         return depth
 
     def seek(self, frame: int) -> None:
-        self._restart()  # the order check starts again too: what was skipped is not decoded
+        """Go to the ``frame``-th frame that ``read()`` returns: records it would refuse do not
+        count, so a resumed lossless run (which seeks to its first seq not retired) lands on the
+        frame that seq had. Each skipped record is checked up to its pixels, not decoded."""
+        self._restart()
         while self.position < frame:
             while not self._pending:
                 if not self._pull():
                     return
-            self._pending.popleft()
+            entry = self._pending.popleft()
+            try:
+                self._check_order(*self._stamp_of(entry))
+            except Rejected:  # counted when it was first read
+                continue
             self.position += 1
 
     def _decode(self, entry) -> tuple[np.ndarray, int, str]:
@@ -246,6 +253,24 @@ class RecordingSource(Source):
             frame = m.decode(entry.data, m.Frame)
             self.clock = "source: recorded frame stamps"
             return frame_image(frame), frame.stamp_ns, frame.stream
+        except FrameTooLarge as exc:
+            raise Rejected("mcap", "too_large", f"{self.topic} message {self.position}: {exc}") from None
+        except (m.DecodeError, ValueError, KeyError, TypeError) as exc:
+            raise Rejected("mcap", "undecodable", f"{self.topic} message {self.position}: {exc}") from None
+
+    def _stamp_of(self, entry) -> tuple[str, int]:
+        """(camera run, media time) of a frame record that ``_decode`` would take; else Rejected."""
+        from services.sources import ros2_cdr
+        from shared import messages as m
+        from shared.frames import FrameTooLarge, check_pixels
+
+        if not self.exact:
+            stamp = ros2_cdr.image_stamp(entry.data, entry.schema, edge="mcap")
+            return "", stamp or entry.log_time
+        try:
+            frame = m.decode(entry.data, m.Frame)
+            check_pixels(frame)
+            return frame.stream, frame.stamp_ns
         except FrameTooLarge as exc:
             raise Rejected("mcap", "too_large", f"{self.topic} message {self.position}: {exc}") from None
         except (m.DecodeError, ValueError, KeyError, TypeError) as exc:
@@ -281,9 +306,9 @@ class RecordingSource(Source):
             if not self._pull():
                 raise EndOfStream
         entry = self._pending.popleft()
-        self.position += 1
         img, stamp, stream = self._decode(entry)
         self._check_order(stream, stamp)
+        self.position += 1
         self._look_ahead(stamp)
         if self.depth_topic:
             self.depth = self._paired_depth(stamp, img.shape[1], img.shape[0])

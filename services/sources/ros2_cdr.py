@@ -109,6 +109,22 @@ def image(payload, typename: str, distro: str = "jazzy", edge: str = EDGE) -> tu
     return _converted(rosmsg.bgr_from_image, msg, edge), stamp
 
 
+def image_stamp(payload, typename: str, distro: str = "jazzy", edge: str = EDGE) -> int:
+    """The header stamp of an image payload that ``image`` would take, at a seek's cost: a raw
+    image is viewed as ``image`` does (cheap), a compressed one only checked up to its header
+    (its decode is what costs); else Rejected."""
+    msg = _deserialize(payload, typename, distro, edge)
+    stamp = checked_stamp(msg, edge)
+    if typename == rosmsg.COMPRESSED_IMAGE:
+        size = jpeg_dimensions(msg.data) or png_dimensions(msg.data)
+        if size is None or size[0] * size[1] > MAX_PIXELS or max(size) > MAX_SIDE:
+            raise Rejected(edge, "undecodable" if size is None else "too_large", f"CompressedImage declares {size}")
+        return stamp
+    _check_raw_size(msg, False, edge)
+    _converted(rosmsg.bgr_from_image, msg, edge)
+    return stamp
+
+
 def depth_image(payload, distro: str = "jazzy", edge: str = EDGE) -> tuple[np.ndarray, int]:
     """An aligned depth Image (uint16 mm or float32 m) and its stamp; else Rejected."""
     msg = _deserialize(payload, rosmsg.IMAGE, distro, edge)

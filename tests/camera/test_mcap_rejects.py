@@ -119,3 +119,24 @@ def test_a_ros2_bag_with_bad_records(tmp_path, plugin):
     stamps, counted = replay(str(tmp_path / "bag"))
     assert stamps == [mcap_cases.BASE + k * mcap_cases.STEP for k in (0, 1, 2, 3)]
     assert counted == {"rejected.mcap.duplicate": 1, "rejected.mcap.out_of_order": 1, "rejected.mcap.undecodable": 1}
+
+
+@pytest.mark.parametrize("build", BUILDERS, ids=lambda b: b.__name__)
+def test_a_seek_counts_the_frames_read_returns(tmp_path, build):
+    """How a resumed lossless run lands on the frame of its first seq not retired: refused
+    records before it do not count."""
+    built = build(tmp_path / "rec.mcap")
+    source = RecordingSource(str(built.path))
+    source.realtime = False
+    try:
+        for k, stamp in enumerate(built.replayed):
+            source.seek(k)
+            while True:
+                try:
+                    source.read()
+                    break
+                except Rejected:
+                    continue
+            assert source.stamp_ns == stamp, k
+    finally:
+        source.close()
