@@ -154,7 +154,8 @@ class MediaTimeOrder:
     that long). An item older than one already released is counted ``late`` and released at
     once, never dropped. Cameras not yet heard from cannot be waited for unless named in
     ``expect``; ``start_wait_s`` holds everything (bounded by ``max_count``) that long after the
-    first item, so that cameras started up to that much later are still fused in order.
+    first item, so that cameras started up to that much later are still fused in order. The
+    start wait ends early once every camera named in ``expect`` has sent (``up`` knows them all).
     """
 
     max_wait_s: float = 1.0
@@ -162,12 +163,15 @@ class MediaTimeOrder:
     start_wait_s: float = 0.0
     stats: MediaOrderStats = field(default_factory=MediaOrderStats)
     _first_push: float | None = None
+    _expected: set[str] = field(default_factory=set)
+    _heard: set[str] = field(default_factory=set)
     _held: dict[str, deque[tuple[int, float, object]]] = field(default_factory=dict)
     _ended: set[str] = field(default_factory=set)
     _released_ns: int | None = None
 
     def expect(self, camera_id: str) -> None:
         """Wait for this camera too, from now on (until it sends, ends or the wait runs out)."""
+        self._expected.add(camera_id)
         self._held.setdefault(camera_id, deque())
         self._ended.discard(camera_id)
 
@@ -175,6 +179,7 @@ class MediaTimeOrder:
         """Hold ``item`` (of ``camera_id``, media time ``stamp_ns``); returns the items now
         ready, in media-time order."""
         self._ended.discard(camera_id)
+        self._heard.add(camera_id)
         if self._first_push is None:
             self._first_push = now
         if self._released_ns is not None and stamp_ns < self._released_ns:
@@ -197,8 +202,7 @@ class MediaTimeOrder:
     def pop_ready(self, now: float) -> list:
         """The items now ready, in (stamp, camera) order."""
         ready: list = []
-        starting = self._first_push is not None and now - self._first_push < self.start_wait_s
-        if starting and self.pending() <= self.max_count:
+        if self._starting(now) and self.pending() <= self.max_count:
             return ready
         while True:
             heads = [(q[0][0], cam) for cam, q in self._held.items() if q]
@@ -213,6 +217,12 @@ class MediaTimeOrder:
                 self.stats.waited_out += 1
             ready.append(self._held[cam].popleft()[2])
             self._released_ns = stamp
+
+    def _starting(self, now: float) -> bool:
+        """Still in the start wait: cameras not heard from yet may come."""
+        if self._first_push is None or now - self._first_push >= self.start_wait_s:
+            return False
+        return not (self._expected and self._expected <= self._heard | self._ended)
 
     def flush(self) -> list:
         """Everything held, in media-time order (the end of the tracker)."""

@@ -147,7 +147,7 @@ def _one_by_one_layout(recordings, mesh, yolox_model, tmp: Path) -> tuple[dict, 
 @pytest.mark.xfail(
     strict=False,
     reason="needs TUM sources stamped with the folders' own timestamps (services/sources/rgbd.py) and the"
-    " tracker service applying frames through reorder.MediaTimeOrder (services/tracker/service.py);"
+    " tracker service applying frames through reorder.FusionOrder with a start wait (services/tracker/);"
     " without them a camera started later is fused on a shifted clock and a lagging stream splits an object",
 )
 def test_handovers_count_each_person_once_in_two_layouts(recordings, shared_data, mesh, yolox_model, tmp_path):

@@ -68,6 +68,15 @@ def test_a_camera_started_later_is_waited_for_at_the_start():
     assert order.pop_ready(now=3.7) == ["a150"]  # then camB is silent past max_wait_s
 
 
+def test_the_start_wait_ends_once_every_expected_camera_has_sent():
+    order = MediaTimeOrder(max_wait_s=1.0, start_wait_s=30.0)
+    order.expect("camA")
+    order.expect("camB")
+    assert order.push("camB", 100, "b100", now=0.0) == []
+    assert order.push("camA", 50, "a50", now=0.5) == ["a50"]  # both heard from: no more start wait
+    assert order.held("camB") == ["b100"]  # camA may still send something older than 100
+
+
 def test_fusion_order_tells_what_is_applied():
     applied = []
     order = FusionOrder(lambda msg: applied.append(msg.seq), max_wait_s=5.0)
