@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from services.recorder.convert import EXACT_ENCODING, META_SCHEMA
 from services.sources import ros2_cdr
+from services.sources.exact import EXACT_ENCODING, META_SCHEMA
 from services.sources.rejects import Rejected
 from shared import messages as m
 from shared.geometry import Intrinsics, StaticTransform

@@ -37,8 +37,8 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
+from services.sources.base import EndOfStream, Source, SourceInfo
 from services.sources.rejects import Rejected
-from services.sources.source import EndOfStream, Source, SourceInfo
 from shared.depth_pairing import DepthPairer
 from shared.geometry import Intrinsics, StaticTransform
 from shared.settings import UsageError
@@ -100,7 +100,7 @@ def parse_spec(spec: str) -> Spec:
 def frame_topics(topics: dict) -> dict[str, list[str]]:
     """{name: topics} of the recorded images: our exact Frame channels first (one name per camera,
     ``<prefix>/<cam>/frame``, for the frames of all its consumers), then ROS images, by name."""
-    from services.recorder.convert import EXACT_ENCODING, META_SCHEMA
+    from services.sources.exact import EXACT_ENCODING, META_SCHEMA
 
     exact: dict[str, list[str]] = {}
     for topic, info in sorted(topics.items()):

@@ -12,7 +12,7 @@ from __future__ import annotations
 import logging
 from collections import Counter
 
-from services.sources.source import SourceError
+from services.sources.base import SourceError
 from shared.service import RateLimitedLog
 
 

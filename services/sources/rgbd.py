@@ -24,7 +24,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from services.sources.source import EndOfStream, Source, SourceError, SourceInfo
+from services.sources.base import EndOfStream, Source, SourceError, SourceInfo
 from services.sources.synthetic_rgbd import Figure, Scene, drawn_figure
 from shared.clock import HOST_CLOCK, host_clock
 from shared.depth_pairing import DepthPairer

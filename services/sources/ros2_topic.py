@@ -47,8 +47,8 @@ import zenoh
 from services.ros2 import wire
 from services.ros2.node import NodeConfig, RosNode, default_domain
 from services.sources import ros2_cdr
+from services.sources.base import Source, SourceError, SourceInfo
 from services.sources.rejects import RejectCounter, Rejected
-from services.sources.source import Source, SourceError, SourceInfo
 from shared import rosmsg
 from shared.depth_pairing import DepthPairer
 from shared.geometry import Intrinsics

@@ -13,12 +13,14 @@ import math
 import os
 import re
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+# The base types live in services/sources/base.py, where the other sources import them from (no
+# import goes round through open_source); the camera and the tools still import them from here.
+from services.sources.base import EndOfStream, Source, SourceError, SourceInfo
 from shared.settings import UsageError
 
 IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm", ".pnm"}
@@ -45,36 +47,6 @@ def opencv_quiet():
         yield
     finally:
         cv2.utils.logging.setLogLevel(level)
-
-
-class SourceError(RuntimeError):
-    """A failure while reading; the service counts it and decides what to do."""
-
-
-class EndOfStream(Exception):
-    pass
-
-
-@dataclass
-class SourceInfo:
-    kind: str
-    fps: float
-    frame_count: int | None
-    """None for endless sources."""
-
-
-class Source:
-    info: SourceInfo
-
-    def read(self) -> np.ndarray:
-        """The next BGR image; EndOfStream at the end, SourceError on failure."""
-        raise NotImplementedError
-
-    def seek(self, frame: int) -> None:
-        """Finite sources only: go to ``frame``."""
-
-    def close(self) -> None:
-        pass
 
 
 class SyntheticSource(Source):
