@@ -18,10 +18,10 @@ from services.camera.lossless import EXIT_NO_CONSUMER, LosslessSender, ResumeSta
 from services.camera.rgbd_publish import RGBDPublisher, parse_camera_info, parse_extrinsics
 from services.camera.snapshots import Snapshots, encode_header
 from services.sources.media_time import MediaTime
+from services.sources.physical import MAX_SIDE, checked_intrinsics
 from services.sources.read_faults import ReadFaults
 from services.sources.rejects import Rejected
 from services.sources.rgbd import intrinsics_from
-from services.sources.ros2_cdr import MAX_SIDE, checked_intrinsics
 from services.sources.source import (
     EndOfStream,
     SourceError,

@@ -12,6 +12,7 @@ import numpy as np
 
 from services.sources import ros2_cdr
 from services.sources.exact import EXACT_ENCODING, META_SCHEMA
+from services.sources.physical import checked_intrinsics
 from services.sources.rejects import Rejected
 from shared import messages as m
 from shared.geometry import Intrinsics, StaticTransform
@@ -155,4 +156,4 @@ def camera_info(entry) -> tuple[Intrinsics, StaticTransform | None]:
             )
     except _BAD as exc:
         raise Rejected(EDGE, "camera_info", f"{entry.topic}: {exc}") from None
-    return ros2_cdr.checked_intrinsics(intr, EDGE), transform
+    return checked_intrinsics(intr, EDGE), transform

@@ -25,6 +25,8 @@ import cv2
 import numpy as np
 
 from services.sources.base import EndOfStream, Source, SourceError, SourceInfo
+from services.sources.physical import checked_intrinsics
+from services.sources.rejects import Rejected
 from services.sources.synthetic_rgbd import Figure, Scene, drawn_figure
 from shared.clock import HOST_CLOCK, host_clock
 from shared.depth_pairing import DepthPairer
@@ -96,6 +98,29 @@ def _listed(listing: Path) -> list[tuple[int, Path]]:
     return out
 
 
+MAX_DEPTH_SCALE = 1e6
+"""Depth units per metre at most (a micrometre); TUM's 5000, millimetres 1000."""
+
+
+def _calibration(path: Path) -> dict:
+    """A TUM folder's ``camera_info.json`` (intrinsics, ``depth_scale``), checked: one line
+    naming what is wrong, never a traceback or a depth of inf."""
+    if not path.exists():
+        return {}
+    try:
+        meta = json.loads(path.read_text())
+        if not isinstance(meta, dict):
+            raise ValueError("expected a JSON object")
+        if "depth_scale" in meta:
+            scale = float(meta["depth_scale"])
+            if not 0 < scale <= MAX_DEPTH_SCALE:  # NaN fails too
+                raise ValueError(f"depth_scale {scale:g} must be > 0 and at most {MAX_DEPTH_SCALE:g} units per metre")
+            meta["depth_scale"] = scale
+    except (OSError, ValueError, TypeError) as exc:  # JSONDecodeError is a ValueError
+        raise UsageError(f"invalid {path}: {exc}") from None
+    return meta
+
+
 class TumSource(RGBDSource):
     """A TUM RGB-D folder: ``rgb/`` and ``depth/`` PNGs named by timestamp (or listed with
     their timestamps in ``rgb.txt`` and ``depth.txt``). Each image's ``stamp_ns`` is its own
@@ -104,9 +129,8 @@ class TumSource(RGBDSource):
     clock = "source: tum timestamps"
 
     def __init__(self, folder: Path, fps: float | None = None):
-        meta_path = folder / "camera_info.json"
-        meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
-        self.scale = float(meta.get("depth_scale", TUM_DEPTH_SCALE))
+        meta = _calibration(folder / "camera_info.json")
+        self.scale = meta.pop("depth_scale", TUM_DEPTH_SCALE)
         self.rgb = _stamped(folder / "rgb", (".png", ".jpg", ".jpeg"))
         if not self.rgb:
             raise UsageError(f"TUM folder {folder} has no timestamp-named images in rgb/")
@@ -121,6 +145,10 @@ class TumSource(RGBDSource):
             raise UsageError(f"cannot decode image {self.rgb[0][1]}")
         h, w = first.shape[:2]
         self.camera_info = intrinsics_from(meta, w, h, TUM_INTRINSICS)
+        try:
+            checked_intrinsics(self.camera_info, "settings")
+        except Rejected as exc:
+            raise UsageError(f"{folder / 'camera_info.json'}: {exc.detail}") from None
         self.transform = None
         if len(self.rgb) > 1:
             span = (self.rgb[-1][0] - self.rgb[0][0]) / 1e9

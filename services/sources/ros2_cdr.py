@@ -20,12 +20,12 @@ Pure: no Zenoh, no I/O. The work per payload is bounded by its size (one decode 
 
 from __future__ import annotations
 
-import math
 import struct
 
 import cv2
 import numpy as np
 
+from services.sources.physical import MAX_SIDE, checked_intrinsics
 from services.sources.rejects import Rejected
 from shared import rosmsg
 from shared.frames import MAX_PIXELS, jpeg_dimensions
@@ -34,10 +34,7 @@ from shared.geometry import Intrinsics
 EDGE = "ros2"
 MAX_CDR_BYTES = MAX_PIXELS * 4 + 65536
 """The largest image we take (bgra8 at MAX_PIXELS) and room for its header."""
-MAX_SIDE = 16384
 DEPTH_ENCODINGS = ("16UC1", "mono16", "32FC1")
-FOCAL_RANGE_PX = (1.0, 1e6)
-"""Focal lengths in pixels a real lens has (a fisheye ~100, a long telephoto ~1e5)."""
 _DECODE_ERRORS = (ValueError, IndexError, KeyError, struct.error, UnicodeDecodeError, OverflowError)
 """What rosbags raises besides SerdeError (an Exception, caught as one below) on a bad buffer."""
 
@@ -156,16 +153,3 @@ def camera_info(payload, distro: str = "jazzy", edge: str = EDGE) -> Intrinsics:
     except ValueError as exc:
         raise Rejected(edge, "camera_info", str(exc)) from None
     return checked_intrinsics(intr, edge)
-
-
-def checked_intrinsics(intr: Intrinsics, edge: str = EDGE) -> Intrinsics:
-    """``intr`` if its numbers are finite and physically possible, else Rejected (camera_info)."""
-    lo, hi = FOCAL_RANGE_PX
-    numbers = (intr.fx, intr.fy, intr.cx, intr.cy, *intr.d)
-    if not all(math.isfinite(v) for v in numbers):
-        raise Rejected(edge, "camera_info", f"fx, fy, cx, cy and d must be finite: {numbers}")
-    if not (lo <= intr.fx <= hi and lo <= intr.fy <= hi):
-        raise Rejected(edge, "camera_info", f"fx {intr.fx:g}, fy {intr.fy:g}: focal lengths are {lo:g}-{hi:g} px")
-    if max(intr.width, intr.height) > MAX_SIDE or abs(intr.cx) > hi or abs(intr.cy) > hi:
-        raise Rejected(edge, "camera_info", f"{intr.width}x{intr.height}, cx {intr.cx:g} cy {intr.cy:g} out of range")
-    return intr
