@@ -26,7 +26,7 @@ ALLOWED = frozenset({"localhost"})
 CAMERAS = 1000
 RECORDERS = 300
 ROUNDS = 6
-MAX_GROWTH_MB = 12
+MAX_GROWTH_MB = 15
 """RSS a bounded monitor may still gain over the later floods (allocator slack)."""
 
 
@@ -84,11 +84,15 @@ def _flood(session: zenoh.Session, keys: Keys, round_: int) -> None:
     in a tracker's and a detector's Status; and 300 invented recorders (service instances too)."""
     cams = [f"spam{round_}-{i}" for i in range(CAMERAS)]
 
+    # Blocking, not dropping: the test waits for the last of them, however loaded the machine.
+    block = zenoh.CongestionControl.BLOCK
+
     def put(key: str, msg) -> None:
-        session.put(key, m.encode(msg), encoding=zenoh.Encoding(type(msg).wire_encoding()))
+        session.put(key, m.encode(msg), encoding=zenoh.Encoding(type(msg).wire_encoding()), congestion_control=block)
 
     for i, cam in enumerate(cams):
-        session.put(keys.header(cam), msgspec.msgpack.encode(m.FrameHeader(seq=i, stamp_ns=i)))  # as a camera sends it
+        header = msgspec.msgpack.encode(m.FrameHeader(seq=i, stamp_ns=i))  # as a camera sends it
+        session.put(keys.header(cam), header, congestion_control=block)
         put(keys.detections(cam), samples.detections([], camera_id=cam, seq=i))
         put(keys.events(cam), samples.event("new", i, camera_id=cam, tracker=f"spam{round_}#1", event_id=i))
     tracker = {f"tracked.{c}": 1 for c in cams} | {f"unique.{c}.person": 1 for c in cams}
@@ -120,7 +124,8 @@ def test_a_thousand_invented_cameras_keep_the_monitor_bounded(mesh):
     sizes = [flooded(round_) for round_ in range(ROUNDS)]
     print(f"monitor RSS after each flood: {', '.join(f'{mb:.1f}' for mb in sizes)} MB")
     # From the second flood on (the first one warms up Zenoh's and the allocator's pools): 4
-    # more floods of 1,000 cameras each would add several MB each to anything unbounded.
+    # more floods of 1,000 cameras each add about 35 MB each when the cameras are kept (tried
+    # with --max-cameras 100000: 204 MB after the second flood, 353 MB after the sixth).
     assert sizes[-1] - sizes[1] < MAX_GROWTH_MB, sizes
     assert mesh.stats("monitor", "mon").counters["cameras_refused"] >= (CAMERAS - 64) * ROUNDS
 
