@@ -21,8 +21,9 @@ import threading
 import time
 from pathlib import Path
 
-MAX_DRIFT_NS = 500_000_000
-"""The wall clock moved this far from the mapping: renew it (a step, not NTP's slow slew)."""
+MAX_DRIFT_NS = 100_000_000
+"""The wall clock moved this far from the mapping: renew it (a step, or a long slew: NTP slews
+at most 0.5 ms per second), so host-clock stamps stay within this of `time.time_ns()`."""
 REFRESH_S = 5.0
 """How often a clock reads the shared mapping again (another camera may have renewed it)."""
 HOST_CLOCK = "host: monotonic→realtime"
