@@ -102,6 +102,8 @@ class CreditLedger:
         self.applied_below = 0
         self.applied_since = 0.0
         self.tracker_run = ""
+        self.missing_since: dict[int, float] = {}
+        """Detected seqs the tracker's Acks do not list as held: since when (see ``_missing``)."""
         self.stats = LedgerStats()
 
     # -- consumers -----------------------------------------------------------------------------
@@ -221,6 +223,8 @@ class CreditLedger:
             self.retired_below = min(self.retired_below, ack.retired_below)
         if ack.applied_below != self.applied_below:
             self.applied_below, self.applied_since = ack.applied_below, now
+        if ack.held is not None:
+            redo += self._missing(ack.applied_below, set(ack.held), now)
         retired = []
         if ack.retired_below > self.retired_below:
             retired = [s for s in self.detected if s < ack.retired_below]
@@ -235,6 +239,22 @@ class CreditLedger:
                 retired.append(seq)
             self.retired_below = ack.retired_below
         return sorted(retired), redo
+
+    def _missing(self, applied_below: int, held: set[int], now: float) -> list[int]:
+        """Detected seqs that the tracker neither applied nor holds, for ``redetect_after_s``
+        in a row: their detections went nowhere (a tracker not subscribed yet: one restarted
+        together with the camera, whose fresh ledger saw no run change). Detected again. A
+        seq missing from one Ack only (its detections still on their way) is not."""
+        missing = {s for s in self.detected if s >= applied_below and s not in held}
+        self.missing_since = {s: t for s, t in self.missing_since.items() if s in missing}
+        redo = []
+        for seq in sorted(missing):
+            since = self.missing_since.setdefault(seq, now)
+            if now - since > self.redetect_after_s:
+                redo.append(seq)
+                del self.detected[seq], self.missing_since[seq]
+        self.stats.redetect += len(redo)
+        return redo
 
     def needs_sending(self, seq: int) -> bool:
         """False for a seq queued for sending that meanwhile got done, retired or reassigned."""

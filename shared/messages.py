@@ -12,7 +12,8 @@ MessagePack library in any language can read them.
 from __future__ import annotations
 
 import math
-from typing import Annotated, ClassVar, Literal
+from collections.abc import Callable
+from typing import Annotated, Any, ClassVar, Literal
 
 import msgspec
 from msgspec import Meta, Struct
@@ -340,6 +341,10 @@ class Credit(Message, kw_only=True):
     ] = 1
 
 
+MAX_ACK_HELD = 1024
+"""Seqs an Ack lists as held (the lowest ones): more than the camera keeps unretired."""
+
+
 class Ack(Message, kw_only=True):
     """Lossless retirement, tracker → camera: the tracker has every frame below a watermark.
 
@@ -369,6 +374,14 @@ class Ack(Message, kw_only=True):
         bool,
         Meta(description="The tracker has ended this run's tracks after its end of stream, and checkpointed that."),
     ] = False
+    held: Annotated[
+        Annotated[list[NonNegInt], Meta(max_length=MAX_ACK_HELD)] | None,
+        Meta(
+            description="The seqs at or above ``applied_below`` whose detections the tracker holds, waiting for"
+            " an earlier one (None: not reported). A frame the camera counts as detected that stays out of this"
+            " list is detected again: its detections went nowhere (a tracker that was not there yet)."
+        ),
+    ] = None
 
 
 DepthEncoding = Literal["16UC1", "32FC1"]
@@ -601,7 +614,7 @@ def _check_motion(msg: Motion) -> None:
         raise DecodeError("Motion: non-finite value")
 
 
-_CHECKS = {
+_CHECKS: dict[type, Callable[[Any], None]] = {
     Frame: _check_frame,
     Detections: _check_detections,
     Tracks: _check_tracks,

@@ -35,6 +35,9 @@ class CameraState:
     saved_flushed: bool = False
     unique_before: dict[int, int] = field(default_factory=dict)
     """Unique objects per class of this camera's earlier runs."""
+    received: set[int] = field(default_factory=set)
+    """Seqs pushed to the reorderer and not yet applied (not checkpointed: a restart holds none).
+    The Ack lists them, so that the camera can tell detections that went nowhere."""
 
     def to_state(self) -> dict:
         """The state as builtins only, for a checkpoint; ``from_state`` reads it back."""

@@ -96,16 +96,22 @@ class Cameras:
         if msg.stream != cam.stream:
             self._new_stream(cam, msg.stream)
         applied = 0
+        if cam.reorder.next_seq is None or msg.seq >= cam.reorder.next_seq:
+            cam.received.add(msg.seq)
         for ready in cam.reorder.push(msg.seq, msg, now, msg.instance):
-            self.publisher.apply(cam, ready)
+            self._apply(cam, ready)
             applied += 1
         return applied
+
+    def _apply(self, cam: CameraState, msg: m.Detections) -> None:
+        cam.received.discard(msg.seq)
+        self.publisher.apply(cam, msg)
 
     def _new_stream(self, cam: CameraState, stream: str) -> None:
         """The camera started a new run: its seqs start again, so ordering starts again too. What is
         still buffered from the old run goes first; the tracks live on (stamps keep rising)."""
         for ready in cam.reorder.flush():
-            self.publisher.apply(cam, ready)
+            self._apply(cam, ready)
         stats = cam.reorder.stats
         cam.reorder = self.new_reorderer()
         cam.reorder.stats = stats
@@ -138,7 +144,7 @@ class Cameras:
         applied = 0
         for camera_id, cam in list(self.state.cameras.items()):
             for ready in cam.reorder.pop_ready(now):
-                self.publisher.apply(cam, ready)
+                self._apply(cam, ready)
                 applied += 1
             if cam.held:  # a held event's wait may be over with no new detections
                 self.publisher.publish_events(cam, camera_id, [])
@@ -156,7 +162,7 @@ class Cameras:
         done = cam.reorder.next_seq is not None and cam.reorder.next_seq > cam.end_of_stream_seq
         if done or (not self.policy.lossless and now - cam.last_activity > self.policy.end_idle_s):
             for ready in cam.reorder.flush():
-                self.publisher.apply(cam, ready)
+                self._apply(cam, ready)
             self.publisher.flush(camera_id, cam)
 
     def reset_counts(self) -> None:

@@ -171,6 +171,7 @@ class AckSender:
 
     def ack(self, camera_id: str, cam: CameraState) -> m.Ack:
         applied = cam.reorder.next_seq or 0
+        cam.received = {s for s in cam.received if s >= applied}  # what a skipped gap left behind
         return m.Ack(
             camera_id=camera_id,
             stream=cam.stream,
@@ -178,6 +179,7 @@ class AckSender:
             retired_below=cam.saved_below if self.durable else applied,
             applied_below=applied,
             ended=cam.saved_flushed if self.durable else cam.flushed,
+            held=sorted(cam.received)[: m.MAX_ACK_HELD],
         )
 
     def send_all(self) -> None:

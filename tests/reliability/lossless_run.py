@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import threading
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -19,6 +20,7 @@ import zenoh
 
 from shared import messages as m
 from shared.procs import wait_for
+from shared.settings import HANDED_ENV
 from shared.zsession import closed_config
 from tests.harness import Proc, free_port, visionmesh
 
@@ -62,6 +64,25 @@ class Recorder:
             return len({seq for seq, _, _ in self.tracks})
 
 
+def handed_settings(proc: psutil.Process) -> dict:
+    """The settings ``up`` handed a child in its environment ({} for one started with flags)."""
+    handed = proc.environ().get(HANDED_ENV)
+    try:
+        return json.loads(handed)["settings"] if handed else {}
+    except (ValueError, KeyError, TypeError):
+        return {}
+
+
+def instance_of(proc: psutil.Process) -> str | None:
+    """The ``--instance`` a child of ``up`` runs as: from its flags, or from the settings object
+    ``up`` hands it in its environment (``VISIONMESH_SETTINGS_OBJECT``)."""
+    cmd = proc.cmdline()
+    if "--instance" in cmd:
+        return cmd[cmd.index("--instance") + 1]
+    instance = handed_settings(proc).get("instance")
+    return instance if isinstance(instance, str) else None
+
+
 def child(up: Proc, instance: str) -> psutil.Process | None:
     try:
         children = psutil.Process(up.pid).children()
@@ -69,12 +90,34 @@ def child(up: Proc, instance: str) -> psutil.Process | None:
         return None
     for c in children:
         try:
-            cmd = c.cmdline()
-        except psutil.NoSuchProcess:
+            if instance_of(c) == instance:
+                return c
+        except (psutil.NoSuchProcess, psutil.AccessDenied):
             continue
-        if "--instance" in cmd and cmd[cmd.index("--instance") + 1] == instance:
-            return c
     return None
+
+
+def kill_together(up: Proc, instances: list[str], after_kill: Callable[[list[dict]], None] | None = None) -> None:
+    """kill -9 every child in ``instances`` at once (one after the other, no wait between), call
+    ``after_kill`` with the settings each was handed (before their replacements start), then wait
+    for each one's replacement (a new pid under the same instance)."""
+    victims = [child(up, instance) for instance in instances]
+    alive: list[psutil.Process] = []
+    for instance, victim in zip(instances, victims):
+        assert victim is not None, f"no child {instance}"
+        alive.append(victim)
+    settings = [handed_settings(v) for v in alive]  # read while they still run
+    for victim in alive:
+        victim.kill()
+    if after_kill is not None:
+        after_kill(settings)
+    for instance, victim in zip(instances, alive):
+
+        def replaced(instance=instance, pid=victim.pid) -> bool:
+            c = child(up, instance)
+            return c is not None and c.pid != pid
+
+        assert wait_for(replaced, 60), up.log()[-3000:]
 
 
 def demo_up(shared_data: Path, *extra: str) -> list[str]:
@@ -109,13 +152,16 @@ class Run:
 def lossless_run(
     shared_data: Path,
     tmp_path: Path,
-    kills: list[tuple[str, int]] = (),
+    kills: Sequence[tuple[str, int]] = (),
     extra: tuple[str, ...] = (),
     timeout: float = 300.0,
     env: dict | None = None,
+    after_kill: Callable[[list[dict]], None] | None = None,
 ) -> Run:
     """Run the demo lossless; kill -9 ``instance`` once ``n`` distinct seqs are tracked, for
-    each ``(instance, n)`` in turn (waiting for its replacement in between)."""
+    each ``(instance, n)`` in turn (waiting for its replacement in between). ``instance`` may name
+    several children joined by ``+`` (``"cam0+tracker"``): they are killed together.
+    ``after_kill(settings)`` runs right after each kill, before the replacements start."""
     port = free_port()
     conf = closed_config(listen=[f"tcp/127.0.0.1:{port}"])
     recorder = Recorder()
@@ -142,16 +188,10 @@ def lossless_run(
             env,
         )
         try:
-            for instance, at in kills:
+            for instances, at in kills:
                 assert wait_for(lambda: recorder.distinct_seqs() >= at, 180), up.log()[-3000:]
-                victim = child(up, instance)
-                assert victim is not None, f"no child {instance}"
-                victim.kill()
-                done_kills.append((instance, recorder.distinct_seqs()))
-                # Its replacement, before the next kill (a new pid under the same instance).
-                assert wait_for(lambda: (c := child(up, instance)) is not None and c.pid != victim.pid, 60), up.log()[
-                    -3000:
-                ]
+                kill_together(up, instances.split("+"), after_kill)
+                done_kills.append((instances, recorder.distinct_seqs()))
             code = up.popen.wait(timeout=timeout)
         finally:
             up.stop()

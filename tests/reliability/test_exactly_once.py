@@ -1,9 +1,10 @@
-"""Lossless means exactly once, whatever single service is killed -9, at any moment.
+"""Lossless means exactly once, whatever service is killed -9, at any moment, alone or two together.
 
 Each run is the whole demo video through `visionmesh up --flow lossless --no-loop`, with one
-child killed -9 early, midway or near the end (twice for detector replicas, each in turn), and
-must end as if nothing happened: every frame detected, tracked and counted once, six persons,
-one new and one end per object, event ids without gaps, and `up` exiting 0.
+child killed -9 early, midway or near the end (twice for detector replicas, each in turn), or two
+children killed together (camera + tracker, detector + tracker, camera + detector), and must end
+as if nothing happened: every frame detected, tracked and counted once, six persons, one new and
+one end per object, event ids without gaps, and `up` exiting 0.
 """
 
 import pytest
@@ -31,4 +32,14 @@ def test_kill_each_replica_in_turn(shared_data, tmp_path, frames):
     run = lossless_run(
         shared_data, tmp_path, kills=[("detector-0", 400), ("detector-1", 900)], extra=("--replicas", "2")
     )
+    check_exactly_once(run, frames)
+
+
+@pytest.mark.timeout(400)
+@pytest.mark.parametrize("point", list(POINTS))
+@pytest.mark.parametrize("pair", ["cam0+tracker", "detector-0+tracker", "cam0+detector-0"])
+def test_kill_two_services_at_once(shared_data, tmp_path, frames, pair, point):
+    """#26: camera and tracker killed together lost 20 frames: the new camera's frames were
+    detected before the new tracker listened, and nothing told the camera so."""
+    run = lossless_run(shared_data, tmp_path, kills=[(pair, POINTS[point])])
     check_exactly_once(run, frames)

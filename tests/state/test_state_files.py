@@ -26,6 +26,7 @@ from services.tracker.durability import (
 from services.tracker.spatial import Spatial
 from shared import checkpoint
 from shared import messages as m
+from tests import samples
 
 
 def aside(folder, name):
@@ -115,27 +116,8 @@ def test_pickled_3d_state_is_refused_and_never_unpickled(tmp_path):
     assert not marker.exists()
 
 
-def event(i: int, **kw) -> m.TrackEvent:
-    fields = dict(
-        camera_id="cam0",
-        event_id=i,
-        tracker="trk#abc123",
-        kind="new",
-        track_id=i,
-        class_id=0,
-        label="person",
-        seq=i,
-        stamp_ns=i,
-        first_seen_ns=i,
-        last_seen_ns=i,
-        frames_seen=1,
-        best_score=0.5,
-        best_box=[0.0, 0.0, 1.0, 1.0],
-        best_seq=i,
-        publish_ns=i,
-    )
-    fields.update(kw)
-    return m.TrackEvent(**fields)
+def event(i: int) -> m.TrackEvent:
+    return samples.event("new", i, seq=i, stamp_ns=i, event_id=i, tracker="trk#abc123")
 
 
 def test_journal_round_trip_and_torn_tail(tmp_path):
