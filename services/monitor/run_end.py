@@ -1,9 +1,9 @@
 """The monitor's main loop: the dashboard or stats log lines, and the end of finite runs with
 their summary (``--summary-json``, ``--exit-at-end``).
 
-A mixin of Monitor (service.py), which owns ``s``, ``svc``, ``lock``, ``cameras``,
-``tracker_counts``, ``end_seen_ns`` and ``summary_written``, and answers ``start`` and
-``snapshot``.
+A part of the monitor (service.py builds it), handed the maps it reads in its constructor: the
+cameras' stats, the tracker's own counts, when each end of stream was seen, the services and
+their Statuses, and the stats snapshot.
 
 Objects are counted per fused object: an object seen by several cameras has one ``new`` and
 one ``end`` in all (the tracker's fusion rewrites the rest to updates), and they may be on two
@@ -17,7 +17,7 @@ import json
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 
 from services.monitor.run_summary import StateProblems, build_summary, object_events, summary_lines
 from services.monitor.settings import MonitorSettings
@@ -26,24 +26,35 @@ from shared.service import Service
 
 
 class RunEnd:
-    """The monitor's main loop and end-of-run summary (a mixin of Monitor)."""
+    """The monitor's main loop and end-of-run summary."""
 
-    # What Monitor provides (annotations only: nothing is defined here).
-    s: MonitorSettings
-    svc: Service
-    lock: threading.Lock
-    cameras: dict[str, CameraStats]
-    tracker_counts: dict[str, dict]
-    end_seen_ns: dict[str, int]
-    summary_written: bool
-    services: Services
-    start: Callable[[], None]
-    snapshot: Callable[[], dict]
-    state_problems: StateProblems | None = None  # made on first use: Monitor's __init__ is not ours
+    def __init__(
+        self,
+        s: MonitorSettings,
+        svc: Service,
+        lock: threading.Lock,
+        cameras: Mapping[str, CameraStats],
+        tracker_counts: Mapping[str, dict],
+        end_seen_ns: Mapping[str, int],
+        services: Services,
+        snapshot: Callable[[], dict],
+    ):
+        """``lock`` guards ``cameras`` and ``services``; ``snapshot()`` is the stats document."""
+        self.s = s
+        self.svc = svc
+        self.lock = lock
+        self.cameras = cameras
+        self.tracker_counts = tracker_counts
+        self.end_seen_ns = end_seen_ns
+        self.services = services
+        self.snapshot = snapshot
+        self.summary_written = False
+        self.state_problems = StateProblems()
 
-    def run(self) -> int:
-        """Serve until stopped, or, with ``--exit-at-end``, until every finite run is summarised."""
-        self.start()
+    def run(self, start: Callable[[], None]) -> int:
+        """``start()`` the monitor, then serve until stopped, or, with ``--exit-at-end``, until
+        every finite run is summarised."""
+        start()
         dashboard = self.s.dashboard if self.s.dashboard is not None else sys.stdout.isatty()
         last_print = 0.0
         while not self.svc.stop_event.wait(0.2):
@@ -75,8 +86,6 @@ class RunEnd:
 
     def _note_state_problems(self) -> list[str]:
         """What the services' Statuses said went wrong with their state, so far in this run."""
-        if self.state_problems is None:
-            self.state_problems = StateProblems()
         with self.lock:
             statuses = [st.last_status for st in self.services.by_key.values() if st.last_status is not None]
         return self.state_problems.note(statuses)

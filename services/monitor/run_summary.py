@@ -18,7 +18,7 @@ afterwards (#26): never a pass after a silent fresh start.
 
 from __future__ import annotations
 
-from services.monitor.detector_counts import ALL_CAMERAS, detector_counts
+from services.monitor.detector_counts import camera_split, detector_counts
 
 CHECKPOINT_LOST = ("corrupt", "unknown version")
 """How a tracker's ``info["checkpoint"]`` starts when it set its checkpoint aside and started afresh."""
@@ -71,31 +71,13 @@ def detector_totals(services: list[dict]) -> dict[str, dict[str, int]]:
 
 
 def frame_counts(camera_id: str, cam: dict, detectors: dict[str, dict[str, int]], only_camera: bool) -> dict:
-    """A camera's frames detected, gate-skipped, dropped and lost, from its stats entry ``cam``
-    and the detectors' counts (an unsplit total is this camera's only when it is the only one)."""
-
-    def told(quantity: str) -> int:
-        by_camera = detectors.get(quantity, {})
-        return by_camera.get(camera_id, by_camera.get(ALL_CAMERAS, 0) if only_camera else 0)
-
-    gate_skipped = max(told("frames_gate_skipped"), cam.get("frames_skipped", 0))
-    dropped = told("frames_dropped")
-    seen = cam.get("stages", {}).get("detections", {}).get("frames", 0)  # skipped ones not counted
-    tracked = cam.get("frames_tracked", 0)
-    # The tracker tracks the gate's skipped frames too: what it tracked beyond them was inferred.
-    detected = max(seen, told("frames_detected"), tracked - gate_skipped)
+    """A camera's three counts and its losses (detector_counts.camera_split), with the frames the
+    camera never sent counted against its end of stream."""
+    split = camera_split(camera_id, cam, detectors, only_camera)
     frames_in = cam.get("frames_in", 0)
     expected = cam["end_of_stream_seq"] + 1 if cam.get("end_of_stream_seq") is not None else frames_in
-    return {
-        "frames_detected": detected,
-        "frames_gate_skipped": gate_skipped,
-        "frames_dropped": dropped,
-        "lost": {
-            "frame": expected - frames_in,
-            "detections": max(0, frames_in - detected - gate_skipped - dropped),
-            "tracks": max(0, detected + gate_skipped - tracked),
-        },
-    }
+    split["lost"] = {"frame": expected - frames_in, **{k: v for k, v in split["lost"].items() if k != "frame"}}
+    return split
 
 
 def checkpoint_problem(note: str) -> str | None:

@@ -49,13 +49,10 @@ from shared.settings import UsageError, add_flags, load
 __all__ = ["MAX_EVENT_IDS", "Monitor", "add_arguments", "main"]
 
 
-class Monitor(RunEnd):
+class Monitor:
     """The monitor's Zenoh shell: subscriptions, the stats queryable, the backfill and the two
-    workers, over the parts built in ``__init__``.
-
-    Its main loop and end-of-run summary are ``RunEnd`` (run_end.py), which reads ``s``, ``svc``,
-    ``lock``, ``cameras``, ``tracker_counts``, ``end_seen_ns`` and ``summary_written`` here and
-    calls ``start()`` and ``snapshot()``."""
+    workers, over the parts built in ``__init__``; its main loop and end-of-run summary are the
+    ``RunEnd`` part (run_end.py)."""
 
     def __init__(self, session: zenoh.Session, s: MonitorSettings):
         self.s = s
@@ -63,7 +60,6 @@ class Monitor(RunEnd):
         self.svc = Service(session, "monitor", s)
         self.keys = self.svc.keys
         self.lock = threading.Lock()
-        self.summary_written = False
         self.book = CameraBook(s.max_cameras, s.camera_ttl_s, s.window_s, LabelCap(s.max_labels))
         self.metrics = Metrics()
         self.services = Services(s.max_services, s.camera_ttl_s, on_evict=self.metrics.forget_service)
@@ -93,14 +89,22 @@ class Monitor(RunEnd):
         self._subs: list = []
         self._workers: list[threading.Thread] = []
         self._last_expiry = 0.0
-        # What run_end.py reads, by the names it declares: the parts' own maps, not copies.
         self.cameras = self.book.stats
-        # run_end.py declares these dict; they are bounded maps (MutableMapping), read only with
-        # get() and [] there.
-        self.tracker_counts = self.authority.tracker_counts  # type: ignore[assignment]
-        self.end_seen_ns = self.book.end_seen_ns  # type: ignore[assignment]
+        self.run_end = RunEnd(
+            s,
+            self.svc,
+            self.lock,
+            self.book.stats,
+            self.authority.tracker_counts,
+            self.book.end_seen_ns,
+            self.services,
+            self.snapshot,
+        )
 
-    # -- what run_end.py and the web server read --------------------------------------------------
+    def run(self) -> int:
+        return self.run_end.run(self.start)
+
+    # -- what the run end and the web server read --------------------------------------------------
     def snapshot(self) -> dict:
         return self.report.snapshot()
 
@@ -184,7 +188,7 @@ class Monitor(RunEnd):
         """Cameras silent for ``camera_ttl_s`` go, except a finished run awaiting its summary;
         the bounds' counts go into the status."""
         gone = self.book.expire(
-            time.monotonic(), keep=lambda c: c.end_of_stream_seq is not None and not self.summary_written
+            time.monotonic(), keep=lambda c: c.end_of_stream_seq is not None and not self.run_end.summary_written
         )
         for camera_id in gone:
             self.metrics.forget_camera(camera_id)
