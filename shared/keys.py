@@ -7,6 +7,7 @@ Layout (prefix ``vm`` by default, so two deployments can share a router)::
     <prefix>/<camera>/frame/<consumer>    lossless: the frames assigned to one consumer
     <prefix>/<camera>/snapshot            camera's queryable: a recent frame, or a crop of it
     <prefix>/<camera>/motion | filtered   motion stage: Motion per frame; mono8 Frames of --filters
+    <prefix>/<camera>/zones               tracker: ZoneEvents (enter, exit, loiter, cross)
     <prefix>/<camera>/events/history      tracker's event-history queryable
     <prefix>/svc/<service>/<instance>     liveliness token, declared once ready
     <prefix>/svc/<service>/<instance>/status   Status heartbeat (pub)
@@ -31,6 +32,7 @@ STREAMS = (
     "camera_info",
     "motion",
     "filtered",
+    "zones",
 )
 RESERVED = {"svc", "monitor"}
 NAME_MAX = 64
@@ -103,6 +105,10 @@ class Keys:
 
     def camera_info(self, camera: str = "*") -> str:
         return self.stream(camera, "camera_info")
+
+    def zones(self, camera: str = "*") -> str:
+        """ZoneEvents: objects entering, leaving, loitering in zones and crossing lines."""
+        return self.stream(camera, "zones")
 
     def ack(self, camera: str = "*") -> str:
         return self.stream(camera, "ack")

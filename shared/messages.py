@@ -257,6 +257,14 @@ class Tracks(FrameResult, kw_only=True):
 
 
 EventKind = Literal["new", "update", "end"]
+TrackerRun = Annotated[
+    str,
+    Meta(
+        pattern=f"^{_NAME_BODY}(#[A-Za-z0-9]{{1,16}})?$(?!\\n)",
+        max_length=NAME_MAX + 17,
+        description="Tracker instance and run (``<instance>#<run>``).",
+    ),
+]
 
 
 class TrackEvent(Message, kw_only=True):
@@ -266,14 +274,7 @@ class TrackEvent(Message, kw_only=True):
     event_id: Annotated[
         NonNegInt, Meta(description="Rises by one per event of a tracker run; a gap means a lost event.")
     ]
-    tracker: Annotated[
-        str,
-        Meta(
-            pattern=f"^{_NAME_BODY}(#[A-Za-z0-9]{{1,16}})?$(?!\\n)",
-            max_length=NAME_MAX + 17,
-            description="Tracker instance and run (``<instance>#<run>``); with ``event_id`` it names an event.",
-        ),
-    ]
+    tracker: Annotated[TrackerRun, Meta(description="With ``event_id`` it names an event.")]
     kind: EventKind
     track_id: NonNegInt
     class_id: NonNegInt
@@ -311,6 +312,40 @@ class TrackEvent(Message, kw_only=True):
     ] = []
     position_m: PositionM = None
     position_frame: PositionFrame = ""
+    current_zones: Annotated[
+        list[Name], Meta(max_length=64, description="Zones the object is in now (the settings' [[zones]]).")
+    ] = []
+    entered_zones: Annotated[
+        list[Name], Meta(max_length=64, description="Zones the object has entered, in the order declared.")
+    ] = []
+
+
+ZoneEventKind = Literal["enter", "exit", "loiter", "cross"]
+
+
+class ZoneEvent(Message, kw_only=True):
+    """An object entering, leaving or loitering in a zone, or crossing a line (``vm/<cam>/zones``).
+
+    Zones and lines are the settings' ``[[zones]]`` and ``[[lines]]``; the tracker raises these
+    from its tracks (services/zones/engine.py), so they share its media time and lossless
+    determinism."""
+
+    camera_id: Name
+    tracker: TrackerRun
+    kind: ZoneEventKind
+    zone: Annotated[Name, Meta(description="The zone's or line's name.")]
+    direction: Annotated[
+        Literal["", "in", "out"],
+        Meta(description="A crossing's direction: 'in' is from the left of start→end to its right."),
+    ] = ""
+    track_id: NonNegInt
+    object_id: Annotated[int, Meta(description="Cross-camera object (-1: none); one object in a ground zone.")] = -1
+    label: Label
+    seq: NonNegInt
+    stamp_ns: NonNegInt
+    dwell_s: Annotated[float, Meta(ge=0, description="Seconds inside (exit, loiter); 0 for enter and cross.")] = 0.0
+    speed_mps: Annotated[float, Meta(description="Ground speed in m/s where known (-1: unknown).")] = -1.0
+    publish_ns: NonNegInt = 0
 
 
 class Credit(Message, kw_only=True):
@@ -465,7 +500,7 @@ InfoValue = Annotated[str, Meta(pattern=PRINTABLE_PATTERN, max_length=MAX_INFO_C
 """Longer info values, and entries beyond the caps, are cut by ``shared.service`` before sending."""
 StatusKey = Annotated[str, Meta(pattern=PRINTABLE_PATTERN, max_length=256)]
 """Counter, gauge and info names: they may embed a camera id and a label (``unique.cam0.cell phone``)."""
-ServiceKind = Literal["camera", "detector", "tracker", "monitor", "router", "tool", "motion", "bridge"]
+ServiceKind = Literal["camera", "detector", "tracker", "monitor", "router", "tool", "motion", "bridge", "mqtt"]
 ServiceState = Literal["starting", "ready", "end_of_stream", "stopping", "error"]
 
 
@@ -501,6 +536,7 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     DepthFrame,
     CameraInfo,
     Motion,
+    ZoneEvent,
 )
 _BY_ENCODING = {t.wire_encoding(): t for t in MESSAGE_TYPES}
 _ENCODER = msgspec.msgpack.Encoder()
@@ -607,6 +643,11 @@ def _check_camera_info(msg: CameraInfo) -> None:
         raise DecodeError("CameraInfo: base_from_optical needs x y z qx qy qz qw (a non-zero quaternion)")
 
 
+def _check_zone_event(msg: ZoneEvent) -> None:
+    if not (math.isfinite(msg.dwell_s) and math.isfinite(msg.speed_mps)):
+        raise DecodeError("ZoneEvent: non-finite value")
+
+
 def _check_motion(msg: Motion) -> None:
     for box in msg.boxes:
         _check_box(box, msg.width, msg.height, "Motion")
@@ -619,6 +660,7 @@ _CHECKS: dict[type, Callable[[Any], None]] = {
     Detections: _check_detections,
     Tracks: _check_tracks,
     Motion: _check_motion,
+    ZoneEvent: _check_zone_event,
     TrackEvent: _check_event,
     DepthFrame: _check_depth,
     CameraInfo: _check_camera_info,
