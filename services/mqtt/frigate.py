@@ -88,11 +88,12 @@ class FrigateLayout:
             out.append((topic, bytes(ev.thumbnail_jpeg), True))
         return out
 
-    def zone_event(self, camera_id: str, tracker: str, ev: dict) -> list[Publication]:
-        """What one zone or line event publishes (``ev``: a ZoneEvent as builtins)."""
-        object_id = _frigate_id(camera_id, tracker, ev["track_id"], ev.get("object_id", -1))
-        out: list[Publication] = [(f"{self.prefix}/zones", _json({**ev, "id": object_id}), False)]
-        kind, zone, label = ev["kind"], ev["name"], ev["label"]
+    def zone_event(self, ev: m.ZoneEvent) -> list[Publication]:
+        """What one zone or line event publishes: the event, and the zone's count where it changed."""
+        object_id = _frigate_id(ev.camera_id, ev.tracker, ev.track_id, ev.object_id)
+        body = {**m.to_builtins(ev), "id": object_id}
+        out: list[Publication] = [(f"{self.prefix}/zones", _json(body), False)]
+        kind, zone, label = ev.kind, ev.zone, ev.label
         current, entered = self.zones_of.setdefault(object_id, ([], []))
         if kind == "enter":
             if zone not in current:

@@ -109,7 +109,7 @@ class MqttService:
         k = self.svc.keys
         self._subs = [
             session.declare_subscriber(k.events("*"), lambda smp: self._put("event", smp)),
-            session.declare_subscriber(f"{s.prefix}/*/zones", lambda smp: self._put("zone", smp)),
+            session.declare_subscriber(k.zones("*"), lambda smp: self._put("zone", smp)),
         ]
 
     def _put(self, kind: str, sample: zenoh.Sample) -> None:
@@ -133,13 +133,10 @@ class MqttService:
             self._zone(sample)
 
     def _zone(self, sample: zenoh.Sample) -> None:
-        zone_type = getattr(m, "ZoneEvent", None)
-        if zone_type is None:
-            return
-        ev = self.svc.decode(sample, zone_type)
+        ev = self.svc.decode(sample, m.ZoneEvent)
         if ev is None or (self.s.cameras and ev.camera_id not in self.s.cameras):
             return
-        self.bridge.publish(self.layout.zone_event(ev.camera_id, ev.tracker, m.to_builtins(ev)))
+        self.bridge.publish(self.layout.zone_event(ev))
         self.svc.counters["zone_events_forwarded"] += 1
 
     def run(self) -> int:

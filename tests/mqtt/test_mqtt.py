@@ -155,3 +155,19 @@ def test_a_broker_restart_loses_no_event_at_qos_1(rig):
     wait_for(lambda: len({e["after"]["id"] for e in sub.events()}) == 25, 60, what="all 25 events", procs=procs)
     ids = {e["after"]["id"] for e in sub.events()}
     assert ids == {f"cam0-t#1-{i}" for i in range(25)}
+
+
+def test_zone_events_and_zone_counts_arrive(rig):
+    _, _, procs, sub, session = rig
+
+    def zone(kind: str, track_id: int, event_id: int) -> None:
+        ev = m.ZoneEvent(camera_id="cam0", tracker="t#1", kind=kind, zone="bay", track_id=track_id,
+                         label="person", seq=event_id, stamp_ns=event_id)  # fmt: skip
+        session.put("vm/cam0/zones", m.encode(ev), encoding=m.ZoneEvent.wire_encoding())
+
+    zone("enter", 1, 1)
+    zone("enter", 2, 2)
+    zone("exit", 1, 3)
+    wait_for(lambda: sub.on("visionmesh/bay/person") == [b"1", b"2", b"1"], 20, what="the zone's counts", procs=procs)
+    kinds = [json.loads(p)["kind"] for p in sub.on("visionmesh/zones")]
+    assert kinds == ["enter", "enter", "exit"]
