@@ -23,6 +23,36 @@ def accept_only(names: list[str] | tuple[str, ...] | frozenset[str]) -> Callable
     return frozenset(names).__contains__
 
 
+class CameraCounts:
+    """Counts kept as a total and per camera in a service's Status counters: ``name`` and
+    ``name.<camera>`` (at most 64 characters). At most ``max_cameras`` cameras are kept: the
+    least recently counted one beyond that loses its per-camera entries (``evicted.camera_counts``),
+    so invented camera ids cost bounded memory; the totals keep everything."""
+
+    def __init__(self, counters: dict[str, int], max_cameras: int = 256):
+        self.counters = counters
+        self._lock = threading.Lock()
+        self._cameras: BoundedMap[str, set[str]] = BoundedMap(max_cameras, on_evict=self._evicted)
+
+    @staticmethod
+    def key(name: str, camera_id: str) -> str:
+        return f"{name}.{camera_id}"[:64]
+
+    def add(self, name: str, camera_id: str, n: int = 1) -> None:
+        with self._lock:
+            names = self._cameras.get(camera_id)
+            if names is None:
+                names = self._cameras[camera_id] = set()
+            names.add(name)
+            self.counters[name] += n
+            self.counters[self.key(name, camera_id)] += n
+
+    def _evicted(self, camera_id: str, names: set[str]) -> None:
+        for name in names:
+            self.counters.pop(self.key(name, camera_id), None)
+        self.counters["evicted.camera_counts"] += 1
+
+
 class BoundedMap(Generic[K, V]):
     """Per-peer state (per camera, per replica) in at most ``max_keys`` entries: a new key beyond
     that evicts the key used least recently, and ``evicted`` counts them. State kept for any

@@ -121,11 +121,6 @@ def skipped_detections(
     )
 
 
-def skip_counter(camera_id: str) -> str:
-    """Status counter of a camera's skipped frames (a Status name: at most 64 characters)."""
-    return f"frames_skipped.{camera_id}"[:64]
-
-
 class GateBook:
     """Thread-safe per-camera state, fed by the Motion and Tracks subscriptions. A new camera run
     (stream) restarts seqs, so only the Motions are forgotten: stamps are wall-clock, and the

@@ -2,11 +2,13 @@
 
 One publisher per camera, in a bounded map (``evicted.publishers``): a flood of invented camera
 ids costs at most ``max_cameras`` publishers. Workers publish in turn under one lock, so the
-counters are exact. The three frame counts stay separate (the monitor reads them):
+counters are exact. The three frame counts stay separate, each as a total and per camera
+(``<name>.<camera>``, shared.handlers.CameraCounts), and the monitor reads them:
 
 * ``frames_detected``: frames the model ran on (or, lossless, an undecodable one said empty);
-* ``frames_gate_skipped`` (and ``frames_gate_skipped.<cam>``): frames the motion gate let go;
-* ``frames_dropped`` is the live split's (services/detector/replicas.py).
+* ``frames_gate_skipped``: frames the motion gate let go, published as skipped;
+* ``frames_dropped`` is the live split's (services/detector/replicas.py): frames of ours that
+  never reached a worker.
 """
 
 from __future__ import annotations
@@ -21,9 +23,8 @@ from typing import Protocol
 import numpy as np
 
 from services.detector.model import Detector
-from services.detector.motion_gate import skip_counter
 from shared import messages as m
-from shared.handlers import BoundedMap
+from shared.handlers import BoundedMap, CameraCounts
 from shared.service import Service, about_frame
 
 
@@ -75,11 +76,6 @@ def open_detections_publisher(svc: Service, lossless: bool, camera_id: str) -> P
     return svc.publisher(svc.keys.detections(camera_id), m.Detections, lossless=lossless)
 
 
-def gate_skip_counter(camera_id: str) -> str:
-    """Status counter of one camera's gate-skipped frames (at most 64 characters)."""
-    return f"frames_gate_skipped.{camera_id}"[:64]
-
-
 class DetectionPublisher:
     """Detections out, on ``vm/<cam>/detections``: built from the model's output (``detected``),
     empty (``empty``) or gate-skipped (``skipped``)."""
@@ -93,11 +89,14 @@ class DetectionPublisher:
         open_publisher: Callable[[str], Putter],
         *,
         on_inferred: Callable[[str, int, float], None] | None = None,
+        counts: CameraCounts | None = None,
         max_cameras: int = 256,
     ):
         """``open_publisher(camera_id)``: a publisher for that camera's Detections;
-        ``on_inferred(camera_id, stamp_ns, best_score)``: told of every inference (the gate)."""
+        ``on_inferred(camera_id, stamp_ns, best_score)``: told of every inference (the gate);
+        ``counts``: where the frame counts go (shared with the split; default: its own)."""
         self.svc = svc
+        self.counts = counts or CameraCounts(svc.counters)
         self.detector = detector
         self.options = options
         self.localizer = localizer
@@ -156,15 +155,13 @@ class DetectionPublisher:
         )
         if self.localizer is not None:
             self.localizer.fill(msg)  # 3D where the camera sends depth
-        self._put(msg, ("frames_detected",))
+        self._put(msg, "frames_detected")
 
     def skipped(self, msg: m.Detections) -> None:
         """Publish a frame the motion gate skipped (``skipped=True``, no detections)."""
-        # frames_skipped.<cam>: the older name of frames_gate_skipped.<cam>, kept until the
-        # monitor reads the new one.
-        self._put(msg, ("frames_gate_skipped", gate_skip_counter(msg.camera_id), skip_counter(msg.camera_id)))
+        self._put(msg, "frames_gate_skipped")
 
-    def _put(self, msg: m.Detections, counters: tuple[str, ...]) -> None:
+    def _put(self, msg: m.Detections, count: str) -> None:
         payload = m.encode(msg)
         with self._lock:
             pub = self._pubs.get(msg.camera_id)
@@ -172,5 +169,4 @@ class DetectionPublisher:
                 pub = self._pubs[msg.camera_id] = self._open(msg.camera_id)
             with self.svc.guard("publish"):
                 pub.put(payload)
-            for name in counters:
-                self.svc.counters[name] += 1
+            self.counts.add(count, msg.camera_id)

@@ -22,7 +22,7 @@ from typing import Protocol
 import zenoh
 
 from shared import messages as m
-from shared.handlers import BoundedMap, LatestPerKey, ReplicaSet
+from shared.handlers import BoundedMap, CameraCounts, LatestPerKey, ReplicaSet
 from shared.service import Service
 
 MAX_SEQ = 2**63 - 1
@@ -47,11 +47,14 @@ class ReplicaSplit:
         members: ReplicaSet,
         ask_status: Callable[[str, Callable[[], None]], None],
         *,
+        counts: CameraCounts | None = None,
         max_cameras: int = 256,
     ):
         """``ask_status(instance, on_answer)``: query a replica's Status, calling ``on_answer()``
-        when one comes (the shell does it with a Zenoh get)."""
+        when one comes (the shell does it with a Zenoh get); ``counts``: where
+        ``frames_dropped`` goes, in total and per camera (shared with the publisher)."""
         self.svc = svc
+        self.counts = counts or CameraCounts(svc.counters)
         self.members = members
         self._ask_status = ask_status
         self._last_seq: BoundedMap[str, tuple[str, int]] = BoundedMap(max_cameras, on_evict=self._evicted)
@@ -92,8 +95,9 @@ class ReplicaSplit:
             return False
         prev = self._last_seq.get(camera_id)
         if prev is not None and prev[0] == stream and prev[1] < seq <= prev[1] + MAX_GAP:
-            stride = len(self.members.members(time.monotonic()))
-            self.svc.counters["frames_dropped"] += max(0, (seq - prev[1]) // stride - 1)
+            dropped = (seq - prev[1]) // len(self.members.members(time.monotonic())) - 1
+            if dropped > 0:
+                self.counts.add("frames_dropped", camera_id, dropped)
         self._last_seq[camera_id] = (stream, seq)
         return True
 
@@ -134,19 +138,18 @@ class LiveIntake:
 
     def take(self, timeout: float) -> m.Frame | None:
         """The next frame of ours to detect, or None (none came, not ours, skipped, malformed).
-        With the gate, ours and the gate's decision come from the attachment, before decoding."""
+        Ours, and the gate's decision, come from the attachment, before decoding: a frame of
+        ours that turns out malformed is counted as that (``decode_errors``), never as dropped."""
         sample = self.latest.take(timeout)
         if sample is None:
             return None
-        if self.gate is None:
-            return self._decoded(sample)
         header = m.decode_header(sample.attachment)
         camera_id = self._camera(sample)
         if header is None or camera_id is None or not 0 <= header.seq <= MAX_SEQ:
-            return self._decoded(sample)  # the gate needs the attachment: the frame itself says
+            return self._decoded(sample)  # no usable attachment: the frame itself says
         if not self.serves(camera_id) or not self.split.admit(camera_id, header.stream, header.seq):
             return None
-        if self.gate.skips(camera_id, header):
+        if self.gate is not None and self.gate.skips(camera_id, header):
             return None  # before any pixel is copied
         frame = self.svc.decode(sample, m.Frame)
         return frame if frame is not None and self.serves(frame.camera_id) else None

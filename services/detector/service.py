@@ -29,7 +29,7 @@ from services.detector.workers import WorkerPool
 from shared import assets
 from shared.credits import DEFAULT_WINDOW
 from shared.faults import fault
-from shared.handlers import LatestPerKey, ReplicaSet, accept_only
+from shared.handlers import CameraCounts, LatestPerKey, ReplicaSet, accept_only
 from shared.procs import usable_cpus
 from shared.rates import RateWindow
 from shared.service import Service, serve
@@ -174,6 +174,7 @@ class DetectorService:
         if s.motion_gate and self.lossless:
             raise UsageError("--motion-gate needs --flow live (a lossless run infers every frame)")
         self.localizer = DepthLocalizer(session, svc, s.extrinsics, s.base_frame, s.depth_tolerance_ms or None)
+        counts = CameraCounts(svc.counters)  # frames_detected, frames_gate_skipped, frames_dropped
         book = GateBook(GateConfig(keepalive_fps=s.keepalive_fps, hold_s=s.motion_hold_s, wait_s=s.motion_wait_s))
         self.publisher = DetectionPublisher(
             svc,
@@ -182,9 +183,10 @@ class DetectorService:
             self.localizer,
             functools.partial(open_detections_publisher, svc, self.lossless),
             on_inferred=book.on_inferred if s.motion_gate else None,
+            counts=counts,
         )
         self.gate = MotionGate(svc, book, self.publisher.skipped, detector.name) if s.motion_gate else None
-        self.split = ReplicaSplit(svc, ReplicaSet(svc.instance), self._ask_status)
+        self.split = ReplicaSplit(svc, ReplicaSet(svc.instance), self._ask_status, counts=counts)
         self.credits = Credits(svc, s.window, self.workers, functools.partial(open_credit_publisher, svc), self._serves)
         self.intake: LiveIntake | LosslessIntake
         if self.lossless:

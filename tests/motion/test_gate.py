@@ -12,7 +12,6 @@ from services.detector.motion_gate import (
     MotionInfo,
     decide,
     motion_for,
-    skip_counter,
     skipped_detections,
 )
 from shared import messages as m
@@ -126,9 +125,10 @@ def test_book_tracks_and_detections_outlive_a_new_camera_run():
     assert len(book.cameras["cam0"].motion) == 3
 
 
-def test_skipped_message_and_counter():
+def test_skipped_message():
     msg = skipped_detections("cam0", header(3, 42), (64, 48), "yolox_nano", "detector-0", 99)
     back = m.decode(m.encode(msg), m.Detections, m.Detections.wire_encoding())
     assert back.skipped and back.detections == [] and (back.seq, back.stamp_ns, back.stream) == (3, 42, "s1")
     assert (back.width, back.height) == (64, 48)
-    assert skip_counter("cam0") == "frames_skipped.cam0" and len(skip_counter("c" * 64)) == 64
+    # Counted by the publisher as frames_gate_skipped (total and per camera): see
+    # tests/detector/test_det_parts.py and tests/detector/test_det_counts.py.

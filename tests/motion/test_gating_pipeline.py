@@ -77,6 +77,10 @@ def test_gated_detector_skips_still_frames_and_counts_the_person_once(mesh, shar
     # Still again: once the track can have ended, frames are skipped again.
     tail = [s for s in range(total - 5, total) if s in detections]
     assert tail and sum(detections[s] for s in tail) >= len(tail) - 2, detections
-    assert counters.get("frames_skipped.cam0", 0) == sum(detections.values())
+    # Three separate counts: the gate's skips are not counted as detected (nor as dropped).
+    skipped = sum(detections.values())
+    assert counters.get("frames_gate_skipped.cam0", 0) == counters.get("frames_gate_skipped", 0) == skipped
+    assert counters.get("frames_detected.cam0", 0) == counters.get("frames_detected", 0) == len(inferred)
+    assert "frames_skipped.cam0" not in counters
     # Counted once: one person, one 'new' event.
     assert [e["label"] for e in new_events] == ["person"], new_events
