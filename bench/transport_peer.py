@@ -102,7 +102,7 @@ def publish(args) -> None:
             else:
                 frame = bgr_frame(img, "bench", seq, stamp, publish_ns=stamp)
                 # As the camera does: the header rides in the attachment.
-                pub.put(m.encode(frame), attachment=m.encode(m.FrameHeader(seq, stamp)))
+                pub.put(m.encode(frame), attachment=m.encode_header(m.FrameHeader(seq, stamp)))
         time.sleep(0.5)
 
 

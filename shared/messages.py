@@ -116,6 +116,14 @@ class FrameHeader(Struct, array_like=True):
     stream: str = ""
     read_ns: int = 0
 
+    WIRE_ENCODING: ClassVar[str] = f"application/msgpack;{SCHEMA_PREFIX}FrameHeader/1"
+    """The encoding of the header key (``vm/<cam>/header``), which carries it alone."""
+
+
+def encode_header(header: FrameHeader) -> bytes:
+    """A FrameHeader's bytes: the attachment of frames, depth and snapshots, and the header key."""
+    return _ENCODER.encode(header)
+
 
 _HEADER_DECODER = None
 

@@ -20,7 +20,6 @@ import cv2
 import numpy as np
 import zenoh
 
-from services.camera.snapshots import encode_header
 from services.sources.rgbd import intrinsics_from
 from services.sources.source import Source
 from shared import messages as m
@@ -129,7 +128,7 @@ class RGBDPublisher:
         )
         # The header rides along as with frames: a consumer pairs by stamp without decoding pixels.
         header = m.FrameHeader(frame.seq, frame.stamp_ns, "", frame.stream)
-        self._depth_pub.put(m.encode(msg), attachment=encode_header(header))
+        self._depth_pub.put(m.encode(msg), attachment=m.encode_header(header))
         self.svc.counters["depth_published"] += 1
 
     def _publish_info(self, frame: m.Frame) -> None:

@@ -16,7 +16,7 @@ from msgspec import Meta
 
 from services.camera.lossless import EXIT_NO_CONSUMER, LosslessSender, ResumeState
 from services.camera.rgbd_publish import RGBDPublisher, parse_camera_info, parse_extrinsics
-from services.camera.snapshots import Snapshots, encode_header
+from services.camera.snapshots import Snapshots
 from services.sources.media_time import MediaTime
 from services.sources.physical import MAX_SIDE, checked_intrinsics
 from services.sources.read_faults import ReadFaults
@@ -126,7 +126,7 @@ class CameraSettings(CommonSettings, kw_only=True, forbid_unknown_fields=True):
     base_frame: Annotated[str, Meta(description="the frame --extrinsics map into")] = "base_link"
 
 
-HEADER_ENCODING = f"application/msgpack;{m.SCHEMA_PREFIX}FrameHeader/1"
+HEADER_ENCODING = m.FrameHeader.WIRE_ENCODING
 """What ``<prefix>/<camera>/header`` carries: a FrameHeader alone (it said Frame, #29)."""
 MAX_WAIT_S = 86_400.0
 """The longest any of the camera's waits and timeouts may be set to (a day)."""
@@ -323,7 +323,7 @@ class Camera:
 
     def publish(self, frame: m.Frame, pub) -> None:
         frame.publish_ns = time.time_ns()
-        header = encode_header(m.FrameHeader(frame.seq, frame.stamp_ns, frame.assignee, frame.stream, frame.read_ns))
+        header = m.encode_header(m.FrameHeader(frame.seq, frame.stamp_ns, frame.assignee, frame.stream, frame.read_ns))
         with self.svc.guard("publish"):
             pub.put(m.encode(frame), attachment=header)
             self.header_pub.put(header)

@@ -16,20 +16,10 @@ import threading
 from collections import OrderedDict
 
 import cv2
-import msgspec
 import zenoh
 
 from shared import messages as m
 from shared.frames import frame_image, jpeg_crop
-
-_HEADER_ENCODER = msgspec.msgpack.Encoder()
-
-
-def encode_header(header: m.FrameHeader) -> bytes:
-    """A FrameHeader's bytes (the attachment of frames, depth and snapshots; the header key):
-    as ``m.encode`` makes them, which is typed for Messages only, and a FrameHeader is none."""
-    return _HEADER_ENCODER.encode(header)
-
 
 RING = 16
 """Recent frames kept for live queries (about half a second at 30 fps)."""
@@ -110,7 +100,7 @@ class Snapshots:
             data = buf.tobytes() if ok else b""
         if not data:
             return
-        header = encode_header(m.FrameHeader(frame.seq, frame.stamp_ns, "", frame.stream, frame.read_ns))
+        header = m.encode_header(m.FrameHeader(frame.seq, frame.stamp_ns, "", frame.stream, frame.read_ns))
         query.reply(query.key_expr, data, encoding=zenoh.Encoding.IMAGE_JPEG, attachment=header)
         self.svc.counters["snapshots_served"] += 1
 

@@ -50,6 +50,7 @@ from rosbags.interfaces import (
 from rosbags.rosbag2.metadata import dump_qos_v8
 
 from services.ros2.frames import box_frame, optical_frame_id, transform_to
+from services.sources.exact import EXACT_ENCODING, META_SCHEMA
 from shared import messages as m
 from shared import rosmsg
 from shared.frames import frame_image
@@ -59,10 +60,8 @@ Images = Literal["auto", "raw", "jpeg", "none"]
 """What a recording keeps of the frames. ``auto``: a lossless frame (one with an assignee) as it
 came, a live frame JPEG-encoded once; ``raw``: every frame as it came (its own pixels or JPEG);
 ``jpeg``: every frame as JPEG (raw ones encoded once); ``none``: no frames and no depth."""
-EXACT_ENCODING = "msgpack"
 META_ENCODING = "visionmesh.encoding"
 """Channel metadata key: the Zenoh encoding the exact channel's payloads were published with."""
-META_SCHEMA = "visionmesh.schema"
 MAX_CAMERAS = 1024
 """Cameras whose CameraInfo is kept (frame ids, 3D); the oldest is forgotten beyond (counted)."""
 _FOREVER = QosTime(2147483647, 4294967295)

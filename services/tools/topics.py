@@ -52,7 +52,7 @@ def _full_key(key: str, prefix: str) -> str:
     return key if key.startswith((prefix + "/", "**")) else f"{prefix}/{key}"
 
 
-HEADER_ENCODING = f"application/msgpack;{m.SCHEMA_PREFIX}FrameHeader/1"
+HEADER_ENCODING = m.FrameHeader.WIRE_ENCODING
 """``<prefix>/<camera>/header``: a FrameHeader alone, which is no Message (the frames' attachment)."""
 
 

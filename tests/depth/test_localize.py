@@ -59,7 +59,7 @@ def _send_depth(session, camera: str, stamp: int, depth: np.ndarray) -> None:
         f"vm/{camera}/depth",
         m.encode(msg),
         encoding=m.DepthFrame.wire_encoding(),
-        attachment=m.encode(m.FrameHeader(0, stamp, "", "")),
+        attachment=m.encode_header(m.FrameHeader(0, stamp, "", "")),
     )
 
 

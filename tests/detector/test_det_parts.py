@@ -152,7 +152,7 @@ def test_live_intake_decodes_frames_without_an_attachment_and_serves_only_its_ca
     assert intake.take(0.01).seq == 7
     intake.offer(frame_sample(frame(8, camera_id="cam9")))
     assert intake.take(0.01) is None
-    intake.offer(FakeSample("vm/cam0/frame", Bytes(b"junk"), Bytes(m.encode(m.FrameHeader(9, 1)))))
+    intake.offer(FakeSample("vm/cam0/frame", Bytes(b"junk"), Bytes(m.encode_header(m.FrameHeader(9, 1)))))
     assert intake.take(0.01) is None and svc.counters["decode_errors"] == 1
     assert intake.take(0.01) is None  # nothing waiting
 

@@ -370,7 +370,7 @@ class Fuzzer:
             return Case(case.label, case.payload, case.encoding, case.rejected_by, bad, False)
         self.seq += 1
         seq = r.choice([self.seq, self.seq, r.randint(0, INT64_MAX), -5])
-        header = m.encode(m.FrameHeader(seq, 1_700_000_000_000_000_000 + self.seq, "fz"))
+        header = m.encode_header(m.FrameHeader(seq, 1_700_000_000_000_000_000 + self.seq, "fz"))
         return Case(case.label, case.payload, case.encoding, case.rejected_by, header, True)
 
     # -- detections, tracks, events -------------------------------------------------------------------

@@ -163,7 +163,7 @@ def raw_payload(msg: m.Message, **fields) -> bytes:
 
 
 def header(seq: int, stamp: int | None = None, stream: str = "") -> bytes:
-    return m.encode(m.FrameHeader(seq, stamp or time.time_ns(), "", stream))
+    return m.encode_header(m.FrameHeader(seq, stamp or time.time_ns(), "", stream))
 
 
 def test_long_camera_id(pipeline, attack):

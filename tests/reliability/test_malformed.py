@@ -136,7 +136,7 @@ class Flood:
 
 
 def frame_case(frame: m.Frame, assignee: str = "") -> Case:
-    header = m.encode(m.FrameHeader(frame.seq, frame.stamp_ns, assignee))
+    header = m.encode_header(m.FrameHeader(frame.seq, frame.stamp_ns, assignee))
     return Case("valid", m.encode(frame), m.Frame.wire_encoding(), None, header, True)
 
 
@@ -307,7 +307,7 @@ def test_tracker(mesh):
     for i in range(12):
         bad = bad_frames[i]
         seq = 1000 + i
-        attachment = m.encode(m.FrameHeader(seq, stamp, ""))
+        attachment = m.encode_header(m.FrameHeader(seq, stamp, ""))
         flood.publish("vm/cam0/frame", Case(bad.label, bad.payload, bad.encoding, bad.rejected_by, attachment, True))
         time.sleep(0.02)
         flood.publish("vm/cam0/detections", msg_case(detections(seq, 100 + 2 * i, stamp + i * 10**8)))
