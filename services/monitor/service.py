@@ -41,8 +41,8 @@ from services.monitor.stats import Services
 from services.monitor.tally import MAX_EVENT_IDS, EventTally
 from services.monitor.view import AnnotatedView
 from services.monitor.web import WebServer
-from services.up.checks import check_writable_file
 from shared import messages as m
+from shared.checks import check_writable_file
 from shared.service import Service, serve
 from shared.settings import UsageError, add_flags, load
 
