@@ -179,10 +179,12 @@ def nms(
     scores = np.ascontiguousarray(scores, np.float32)
     # Thresholding is done by the decoders (">="); cv2 only accepts thresholds >= 0 and
     # drops scores <= its threshold, so a zero-score box cannot survive here.
+    # cv2's stubs name Sequence[...] where the binding takes arrays as they are (Rect2d above).
     if agnostic or class_ids is None:
-        keep = cv2.dnn.NMSBoxes(xywh, scores, 0.0, float(iou))
+        keep = cv2.dnn.NMSBoxes(xywh, scores, 0.0, float(iou))  # type: ignore[arg-type]
     else:
-        keep = cv2.dnn.NMSBoxesBatched(xywh, scores, np.asarray(class_ids, np.int32), 0.0, float(iou))
+        ids = np.asarray(class_ids, np.int32)
+        keep = cv2.dnn.NMSBoxesBatched(xywh, scores, ids, 0.0, float(iou))  # type: ignore[arg-type]
     # top_k in cv2 caps the candidates *before* suppression, so max_det is applied here.
     return np.asarray(keep, np.intp).reshape(-1)[: max(int(max_det), 0)]
 

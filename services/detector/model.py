@@ -166,7 +166,7 @@ def _load_error(path: Path, exc: Exception) -> ModelError:
     # A serialized ModelProto starts with field 1 (ir_version, varint): byte 0x08.
     if head != b"\x08":
         return ModelError(f"not an ONNX model: {path}")
-    return ModelError(f"corrupt ONNX model: {path} ({_one_line(exc)})")
+    return ModelError(f"corrupt ONNX model: {path} ({_one_line(str(exc))})")
 
 
 def load_model(

@@ -167,7 +167,7 @@ class MotionDetector:
         sample = diff if self._keep_bool is None else diff[self._keep_bool]
         offset = float(np.median(sample))
         cv2.accumulateWeighted(blurred, self._bg, c.alpha)
-        diff -= offset
+        np.subtract(diff, offset, out=diff)
         np.abs(diff, out=diff)
         return cv2.threshold(diff, c.threshold, 255, cv2.THRESH_BINARY)[1].astype(np.uint8)
 
@@ -180,6 +180,7 @@ class MotionDetector:
             return np.empty((0, 4))
         rects.sort(key=lambda r: r[2] * r[3], reverse=True)
         r = np.array(rects[:MAX_BOXES], np.float64)
+        assert self._size is not None  # set by the first frame, before any box
         sx, sy = self._scale
         src_w, src_h = self._size
         boxes = np.stack([r[:, 0] * sx, r[:, 1] * sy, (r[:, 0] + r[:, 2]) * sx, (r[:, 1] + r[:, 3]) * sy], 1)

@@ -20,7 +20,7 @@ from msgspec import Meta
 from services.motion.core import MotionConfig, MotionDetector, parse_polygon
 from services.motion.filters import FilterChain, parse_chain
 from shared import messages as m
-from shared.frames import frame_image
+from shared.frames import frame_image, header_bytes
 from shared.handlers import LatestPerKey
 from shared.service import Service, about_frame, serve
 from shared.settings import CommonSettings, UsageError, add_flags, load
@@ -186,11 +186,11 @@ class MotionService:
             width=w,
             height=h,
             encoding="mono8",
-            data=memoryview(mono).cast("B"),
+            data=mono.data.cast("B"),
             stream=frame.stream,
             publish_ns=time.time_ns(),
         )
-        header = m.encode(m.FrameHeader(frame.seq, frame.stamp_ns, "", frame.stream))
+        header = header_bytes(m.FrameHeader(frame.seq, frame.stamp_ns, "", frame.stream))
         with self.svc.guard("publish"):
             self._pub(frame.camera_id, "filtered").put(m.encode(out), attachment=header)
         self.svc.counters["frames_filtered"] += 1

@@ -15,6 +15,7 @@ import zenoh
 
 from services.detector.localize import MAX_DEPTH_CAMERAS
 from shared import messages as m
+from shared.frames import header_bytes
 from shared.procs import wait_for
 from tests.depth.scene import CAMERA_INFO, camera_pose, scene
 
@@ -29,7 +30,7 @@ def _put(session, key: str, msg, seq: int = 0, stamp: int = STAMP) -> None:
         key,
         m.encode(msg),
         encoding=type(msg).wire_encoding(),
-        attachment=m.encode(m.FrameHeader(seq, stamp, "", "s1")),
+        attachment=header_bytes(m.FrameHeader(seq, stamp, "", "s1")),
         congestion_control=zenoh.CongestionControl.BLOCK,
     )
 
@@ -56,7 +57,7 @@ def _depth(camera: str, depth: np.ndarray, seq: int, stamp: int) -> m.DepthFrame
         width=depth.shape[1],
         height=depth.shape[0],
         encoding="16UC1",
-        data=memoryview(np.ascontiguousarray(depth)).cast("B"),
+        data=np.ascontiguousarray(depth).data.cast("B"),
     )
 
 
@@ -68,7 +69,7 @@ def _frame(camera: str, image: np.ndarray, seq: int, stamp: int) -> m.Frame:
         width=image.shape[1],
         height=image.shape[0],
         encoding="bgr8",
-        data=memoryview(np.ascontiguousarray(image)).cast("B"),
+        data=np.ascontiguousarray(image).data.cast("B"),
         stream="s1",
     )
 

@@ -10,6 +10,7 @@ import logging
 import threading
 from collections import defaultdict
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import zenoh
@@ -17,6 +18,7 @@ import zenoh
 from services.detector.letterbox import LetterboxTransform
 from services.detector.model import Detections
 from shared import messages as m
+from shared.frames import header_bytes
 from shared.keys import Keys
 from shared.service import RateLimitedLog
 
@@ -30,6 +32,8 @@ class Bytes(bytes):
 
 @dataclass
 class FakeSample:
+    """A zenoh.Sample as a part reads it (the helpers below hand it out typed Any: a stand-in)."""
+
     key_expr: str
     payload: Bytes = Bytes(b"")
     attachment: Bytes | None = None
@@ -37,9 +41,9 @@ class FakeSample:
     encoding: str = ""
 
 
-def frame_sample(frame: m.Frame, attachment: bool = True, prefix: str = "vm") -> FakeSample:
+def frame_sample(frame: m.Frame, attachment: bool = True, prefix: str = "vm") -> Any:
     """A Frame as the frame subscription gets it, with its FrameHeader attachment."""
-    header = m.encode(m.FrameHeader(frame.seq, frame.stamp_ns, "", frame.stream)) if attachment else None
+    header = header_bytes(m.FrameHeader(frame.seq, frame.stamp_ns, "", frame.stream)) if attachment else None
     return FakeSample(
         f"{prefix}/{frame.camera_id}/frame",
         Bytes(m.encode(frame)),
@@ -48,7 +52,7 @@ def frame_sample(frame: m.Frame, attachment: bool = True, prefix: str = "vm") ->
     )
 
 
-def token_sample(service: str, instance: str, alive: bool = True) -> FakeSample:
+def token_sample(service: str, instance: str, alive: bool = True) -> Any:
     kind = zenoh.SampleKind.PUT if alive else zenoh.SampleKind.DELETE
     return FakeSample(f"vm/svc/{service}/{instance}", kind=kind)
 
@@ -171,6 +175,6 @@ def frame(seq: int = 0, camera_id: str = "cam0", stamp_ns: int | None = None, st
         width=160,
         height=120,
         encoding="bgr8",
-        data=memoryview(pixels).cast("B"),
+        data=pixels.data.cast("B"),
         stream=stream,
     )

@@ -4,7 +4,6 @@ parts once, and at most 6 of them (the model and the gate's rules are pure cores
 
 from __future__ import annotations
 
-import sys
 import threading
 from pathlib import Path
 
@@ -13,6 +12,7 @@ import zenoh
 
 from services.detector.service import DetectorService, DetectorSettings
 from shared import messages as m
+from shared.frames import header_bytes
 from shared.procs import free_port, wait_for
 from shared.zsession import closed_config
 from tests.detector.fakes import FakeModel, frame
@@ -102,12 +102,9 @@ class _Sample:
     def __init__(self, f: m.Frame):
         self.key_expr = f"vm/{f.camera_id}/frame"
         self.payload = zenoh.ZBytes(m.encode(f))
-        self.attachment = zenoh.ZBytes(m.encode(m.FrameHeader(f.seq, f.stamp_ns, "", f.stream)))
+        self.attachment = zenoh.ZBytes(header_bytes(m.FrameHeader(f.seq, f.stamp_ns, "", f.stream)))
         self.encoding = zenoh.Encoding(m.Frame.wire_encoding())
 
 
 def _sample(f: m.Frame) -> _Sample:
     return _Sample(f)
-
-
-assert sys.version_info >= (3, 11)
