@@ -1,4 +1,4 @@
-"""Time-aware ByteTrack: the tracker's pure core (no Z/O, no wall clock).
+"""Time-aware ByteTrack: the tracker's pure core (no I/O, no wall clock).
 
 ByteTrack (Zhang et al. 2022): high-score detections are matched first to every confirmed
 track (tracked or lost), low-score ones then rescue the tracked tracks left over,
@@ -20,6 +20,12 @@ two goes (ByteTrack's remove_duplicate_stracks). What differs, and why:
   a scattered one-frame false positive, or a faint box seen for under ``persist_s``, is
   not. Lost tracks that never scored high are revived by low-score boxes (step 3), or a
   track confirmed this way would end at its first miss and be counted again.
+* **Counting clear sightings (#28).** A person (``clear_classes``) seen clearly (score >=
+  ``clear_score``) in ``clear_hits`` frames of a short clip is one person: a tentative track
+  with a clear sighting waits through gaps of up to ``clear_gap_s`` and is confirmed at its
+  ``clear_hits``-th; a box seen once, or twice far apart, is no one (a missed tentative
+  track's ByteTrack count restarts). The persistence rule above still covers the faint
+  steady person (0.45-0.5), which this one does not.
 * **Rates.** New tracks (velocity unknown) match with an uncertainty-buffered IoU, so a
   fast object is picked up at 5 fps too.
 * **State (cx, cy, w, h) + velocities**, as BoT-SORT; size velocities are kept while lost.
@@ -32,9 +38,9 @@ two goes (ByteTrack's remove_duplicate_stracks). What differs, and why:
 * **Coasting under occlusion.** A confirmed track missed for at most ``coast_s`` is still
   reported (state "lost", predicted box) while a tracked box covers ``coast_ioa`` of it.
 * **Plain numpy, nothing to compile.** Tracks are rows of two arrays, candidate matches a
-  short list of pairs (byte_update.py): a sparse scene costs tens of microseconds an
-  update, and a frame's cost follows the pairs that can match, not tracks x detections x
-  classes.
+  short list of pairs (byte_update.py): nothing is compiled at start, and a frame's cost
+  follows the pairs that can match, not tracks x detections x classes, within a bound
+  (docs/tracker.md).
 
 Classes: a track's class is the majority vote of its detections' labels (over up to
 ``VOTE_SLOTS`` labels per track; ties keep the current label, then the label the tracker
@@ -91,7 +97,7 @@ class ByteTracker:
         return {
             "kind": "ByteTracker",
             "version": _STATE_VERSION,
-            "config": asdict(self.config),
+            "config": {**asdict(self.config), "clear_classes": list(self.config.clear_classes)},
             "next_id": self._next_id,
             "stamp": self._stamp,
             "updates": self._updates,
@@ -204,6 +210,7 @@ def _migrate_v1(state: dict) -> dict:
     for col, name in ((bu.ID, "id"), (bu.STATE, "state"), (bu.HITS, "hits"), (bu.FIRST, "first"), (bu.LAST, "last"),
                       (bu.STRONG, "strong"), (bu.CLS, "cls"), (bu.BORN, "born")):  # fmt: skip
         Z[:, col] = t[name]
+    Z[:, bu.CLEAR] = 0  # version 1 had no clear-sighting rule (the migrated config turns it off)
     Z[:, bu.VCLS :] = bu.NO_CLASS
     for r in range(n):  # the voted label first, then the most-voted others
         votes = t["votes"][r]
@@ -211,8 +218,10 @@ def _migrate_v1(state: dict) -> dict:
         others = [c for c in np.argsort(-votes, kind="stable").tolist() if c != own and votes[c] > 0]
         for slot, c in enumerate([own, *others][: bu.VOTE_SLOTS]):
             Z[r, bu.VCLS + slot], F[r, bu.VOTES + slot] = labels[c], votes[c]
+    config = {"persistence": True, "clear_hits": 0, **state["config"]}  # what version 1 did
     return {
-        **{k: v for k, v in state.items() if k not in ("tracks", "class_of_col")},
+        **{k: v for k, v in state.items() if k not in ("tracks", "class_of_col", "config")},
+        "config": config,
         "version": _STATE_VERSION,
         "labels": [[k, r] for r, k in enumerate(labels)],
         "next_rank": len(labels),

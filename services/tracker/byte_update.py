@@ -49,8 +49,9 @@ MEAN, P0, SCORE, PEAK, SUM, DET, VOTES = 0, 8, 20, 21, 22, 23, 27
 NF = VOTES + VOTE_SLOTS
 # Columns of Z (int64): id (-1 while tentative), state, hits, stamps of the first and last
 # matched detection, ByteTrack's hit count (from the first hit >= new_track, the hits >=
-# track_high; 0 before), voted class, update index at birth, class of each vote slot.
-ID, STATE, HITS, FIRST, LAST, STRONG, CLS, BORN, VCLS = range(9)
+# track_high; 0 before), voted class, update index at birth, clear sightings (hits >=
+# clear_score), class of each vote slot.
+ID, STATE, HITS, FIRST, LAST, STRONG, CLS, BORN, CLEAR, VCLS = range(10)
 NI = VCLS + VOTE_SLOTS
 
 _NONE = np.empty(0, np.int64)
@@ -67,14 +68,16 @@ class Params:
     lost_buffer_ns: float
     persist_ns: float
     persist_gap_ns: float
+    clear_gap_ns: float
     coast_ns: float
     born_score: float
 
     @classmethod
     def of(cls, c: TrackerConfig) -> Params:
         return cls(
-            c, c.noise.vector(), c.lost_buffer_s * 1e9, c.persist_s * 1e9, c.persist_gap_s * 1e9, c.coast_s * 1e9,
-            min(c.persist_score, c.new_track),
+            c, c.noise.vector(), c.lost_buffer_s * 1e9, c.persist_s * 1e9, c.persist_gap_s * 1e9,
+            c.clear_gap_s * 1e9, c.coast_s * 1e9,
+            min([c.new_track] + [c.persist_score] * c.persistence + [c.clear_score] * (c.clear_hits > 0)),
         )  # fmt: skip
 
 
@@ -370,7 +373,7 @@ def apply(
     """Step 6: each matched track takes its detection (Kalman update, hits, scores, votes)."""
     c = p.c
     f, i = F[rows], Z[rows]
-    boxes, sc = frame.boxes[cols], frame.scores[cols]
+    boxes, sc, labels = frame.boxes[cols], frame.scores[cols], frame.class_ids[cols]
     kalman.update_packed(f, boxes, p.noise)
     np.minimum(i[:, STATE], TRACKED, out=i[:, STATE])  # lost -> tracked, tentative stays
     i[:, HITS] += 1
@@ -380,8 +383,8 @@ def apply(
     f[:, SUM] += sc
     strong = i[:, STRONG]
     i[:, STRONG] = np.where(strong > 0, strong + (sc >= c.track_high), sc >= c.new_track)
+    i[:, CLEAR] += clear_sighting(p, sc, labels)
     f[:, DET : DET + 4] = boxes
-    labels = frame.class_ids[cols]
     same = labels == i[:, CLS]
     f[:, VOTES] += same
     F[rows], Z[rows] = f, i
@@ -417,20 +420,38 @@ def relabel(F: np.ndarray, Z: np.ndarray, rows: list[int], rank: dict[int, int])
             Z[r, CLS] = slots[best]
 
 
+def clear_sighting(p: Params, scores: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """Which detections are clear sightings: of a counted class, at clear_score or more."""
+    sure = scores >= p.c.clear_score
+    if len(p.c.clear_classes) == 1:
+        return sure & (labels == p.c.clear_classes[0])
+    return sure & np.isin(labels, p.c.clear_classes)
+
+
 def settle(F, Z, tentative, matched, stamp, prev, updates, next_id, p: Params):
-    """Step 7: tentative tracks are confirmed by a high score or by persistence, and die
-    when missed for longer than persist_gap_s. Returns (F, Z, next id, ids confirmed)."""
+    """Step 7: tentative tracks are confirmed by a high score, by persistence or by clear
+    sightings, and die when missed for longer than persist_gap_s (clear_gap_s once seen
+    clearly). Returns (F, Z, next id, ids confirmed)."""
     c = p.c
-    hits, last, strong = Z[:, HITS], Z[:, LAST], Z[:, STRONG]
+    hits, last, strong, clear = Z[:, HITS], Z[:, LAST], Z[:, STRONG], Z[:, CLEAR]
     # (one that scored new_track is ByteTrack's tentative track: its first miss ends it); a
     # single missed update is always forgiven, whatever the rate
     gap = (stamp - last <= p.persist_gap_ns) | (last >= prev)
     keep = ~tentative | matched | (gap & (strong == 0))
+    if c.clear_hits:  # a person seen clearly is waited for through a short gap; a missed
+        # one has had its ByteTrack chance (two high hits in a row), so its count restarts
+        waited = tentative & ~matched & (clear > 0) & (stamp - last <= p.clear_gap_ns)
+        strong[waited] = 0
+        keep |= waited
     promote = tentative & matched
     if np.count_nonzero(promote):
-        persisted = hits >= c.persist_ratio * (updates - Z[:, BORN] + 1)
-        persisted &= (hits >= c.min_hits) & (stamp - Z[:, FIRST] >= p.persist_ns)
-        persisted &= F[:, SUM] >= c.persist_score * hits
+        persisted = np.zeros(len(promote), bool)
+        if c.persistence:
+            persisted = hits >= c.persist_ratio * (updates - Z[:, BORN] + 1)
+            persisted &= (hits >= c.min_hits) & (stamp - Z[:, FIRST] >= p.persist_ns)
+            persisted &= F[:, SUM] >= c.persist_score * hits
+        if c.clear_hits:
+            persisted |= (clear >= c.clear_hits) & (hits >= c.min_hits)
         promote &= (strong >= c.min_hits) | persisted
     promote = np.flatnonzero(promote)
     new_ids = np.arange(next_id, next_id + len(promote))
@@ -449,8 +470,9 @@ def born(F, Z, frame: Frame, new: np.ndarray, stamp: int, updates: int, p: Param
     f[:, SCORE : SUM + 1] = scores[:, None]
     f[:, DET : DET + 4] = boxes
     f[:, VOTES] = 1.0
-    i[:] = (-1, TENTATIVE, 1, stamp, stamp, 0, 0, updates) + (NO_CLASS,) * VOTE_SLOTS
+    i[:] = (-1, TENTATIVE, 1, stamp, stamp, 0, 0, updates, 0) + (NO_CLASS,) * VOTE_SLOTS
     i[:, STRONG] = scores >= p.c.new_track
+    i[:, CLEAR] = clear_sighting(p, scores, frame.class_ids[new])
     i[:, CLS] = i[:, VCLS] = frame.class_ids[new]
     return np.concatenate((F, f)), np.concatenate((Z, i))
 

@@ -45,12 +45,14 @@ def faint_person(seed: int, fps: float, n: int = 50, score=(0.45, 0.50), seen=0.
 @pytest.mark.parametrize("fps", [10.0, 25.0, 30.0])
 @pytest.mark.parametrize("seed", range(4))
 def test_person_below_high_threshold_seen_steadily_is_counted_once(seed, fps):
+    """The persistence rule (off by default since #28: it did not help on held-out
+    conditions, docs/tracker.md) counts a faint steady person when turned on."""
     frames = faint_person(seed, fps)
     assert max(d[1] for _, dets in frames for d in dets) < TrackerConfig().new_track
-    total, confirmed = count(frames)
+    total, confirmed = count(frames, TrackerConfig(persistence=True))
     assert total == 1 and len(confirmed) == 1
     # ByteTrack's rule alone (a track starts only at new_track) never counts it
-    assert count(frames, TrackerConfig(persist_score=0.7))[0] == 0
+    assert count(frames, TrackerConfig(persist_score=0.7, clear_hits=0))[0] == 0
 
 
 @pytest.mark.parametrize("seed", range(4))
