@@ -22,7 +22,10 @@ import argparse
 import os
 import socket
 import sys
+from dataclasses import dataclass
 from pathlib import Path
+
+import numpy as np
 
 from services.detector.detect_output import progress_line, speed_line
 from services.detector.model import Detector
@@ -32,6 +35,7 @@ from services.track.frames import CameraFrames
 from services.track.outputs import TrackFiles
 from services.track.records import end_record, frame_record, labelled, mot_rows, unique_text
 from services.track.tracking import LocalTracker
+from shared import messages as m
 from shared.settings import UsageError
 
 PROG = "visionmesh track"
@@ -95,6 +99,17 @@ def _load(args: argparse.Namespace) -> Detector:
     return detector
 
 
+@dataclass(frozen=True)
+class Where:
+    """Which source a frame is of, for its line on stderr."""
+
+    kind: str
+    index: int
+    total: int
+    spec: str
+    frames: int | None
+
+
 class Run:
     """One run over every source: the parts, the files and the stage totals."""
 
@@ -106,29 +121,19 @@ class Run:
         self.totals = {"preprocess": 0.0, "inference": 0.0, "track": 0.0}
         self.count = 0
         self.unique: list[tuple[str, str, dict[str, int]]] = []
+        self.interrupted = False
 
     def source(self, index: int, total: int, spec: str, source: Source, camera_id: str) -> None:
+        """Every frame of ``source`` as camera ``camera_id``, then its end of stream. Ctrl-C ends
+        the source there, as its end would (its tracks end, its counts are reported)."""
         frames = CameraFrames(source, camera_id)
         self.files.start(Path(spec).name or spec, source.info.fps)
-        n_frames = source.info.frame_count or 0
-        for img, frame in frames:
-            detections = self.detector.detect(frame)
-            tracks, events = self.tracker.apply(detections)
-            if not tracks:
-                raise RuntimeError(f"the tracker published no Tracks for frame {frame.seq}")
-            msg = tracks[-1]
-            # "track": everything after the model, as Ultralytics' postprocess covers its tracker
-            track_ms = detections.postprocess_ms + sum(t.tracking_ms for t in tracks)
-            self._count(detections.preprocess_ms, detections.inference_ms, track_ms)
-            number = frame.seq + 1
-            self.files.frame(img, msg.tracks, mot_rows(number, msg.tracks))
-            self.files.record(frame_record(spec, number, msg, events, frame.width, frame.height))
-            if not self.args.quiet:
-                line = progress_line(
-                    "video", index, total, spec, frame.width, frame.height, labelled(msg.tracks),
-                    detections.inference_ms, number, n_frames,
-                )  # fmt: skip
-                print(line, file=sys.stderr, flush=True)
+        where = Where("image" if source.info.kind == "folder" else "video", index, total, spec, source.info.frame_count)
+        try:
+            for img, frame in frames:
+                self._frame(where, img, frame)
+        except KeyboardInterrupt:
+            self.interrupted = True
         if frames.counts.error:
             print(f"{PROG}: {spec}: stopped early: {frames.counts.error}", file=sys.stderr, flush=True)
         ended = self.tracker.end_of_stream(frames.end_of_stream(socket.gethostname(), os.getpid()))
@@ -136,6 +141,25 @@ class Run:
         self.files.record(end_record(spec, camera_id, frames.seq, ended, unique))
         self.files.end_source()
         self.unique.append((spec, camera_id, unique))
+
+    def _frame(self, where: Where, img: np.ndarray, frame: m.Frame) -> None:
+        detections = self.detector.detect(frame)
+        tracks, events = self.tracker.apply(detections)
+        if not tracks:  # lossless and in order: each frame's Tracks come out at once
+            raise RuntimeError(f"the tracker published no Tracks for frame {frame.seq}")
+        msg = tracks[-1]
+        # "track": everything after the model, as Ultralytics' postprocess covers its tracker
+        track_ms = detections.postprocess_ms + sum(t.tracking_ms for t in tracks)
+        self._count(detections.preprocess_ms, detections.inference_ms, track_ms)
+        number = frame.seq + 1
+        self.files.frame(img, msg.tracks, mot_rows(number, msg.tracks))
+        self.files.record(frame_record(where.spec, number, msg, events, frame.width, frame.height))
+        if not self.args.quiet:
+            line = progress_line(
+                where.kind, where.index, where.total, where.spec, frame.width, frame.height,
+                labelled(msg.tracks), detections.inference_ms, number, where.frames or 0,
+            )  # fmt: skip
+            print(line, file=sys.stderr, flush=True)
 
     def _count(self, preprocess_ms: float, inference_ms: float, track_ms: float) -> None:
         self.totals["preprocess"] += preprocess_ms
@@ -164,11 +188,13 @@ def run(args: argparse.Namespace) -> int:
             for index, (spec, source) in enumerate(sources, 1):
                 camera_id = "cam0" if len(sources) == 1 else f"cam{index - 1}"
                 work.source(index, len(sources), spec, source, camera_id)
-        except KeyboardInterrupt:
-            return 130
+                if work.interrupted:
+                    break
         finally:
             files.close()
         work.report()
+        if work.interrupted:
+            return 130
     finally:
         for _spec, source in sources:
             source.close()
@@ -186,6 +212,8 @@ def main(argv: list[str]) -> int:
     except UsageError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # before the first frame (a model still loading)
+        return 130
 
 
 if __name__ == "__main__":  # python -m services.track.cli, until the registry names `track`

@@ -7,6 +7,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import IO
 
+import cv2
 import msgspec
 import numpy as np
 
@@ -44,6 +45,8 @@ class TrackFiles:
         self.encoder = msgspec.json.Encoder()
         self.used: set[str] = set()
         self.video: VideoSink | None = None
+        self.video_size: tuple[int, int] | None = None
+        """(width, height) of the video being written: its first frame's."""
         self.mot: IO[bytes] | None = None
         self.trails = Trails()
 
@@ -61,6 +64,7 @@ class TrackFiles:
         if self.save_dir is None:
             return
         if self.save:
+            self.video_size = None
             self.video = VideoSink(self.save_dir / self._unique(video_name(name)), fps)
         if self.save_txt:
             _mkdir(self.save_dir / "mot")
@@ -74,8 +78,12 @@ class TrackFiles:
         """A frame's annotated image and MOT rows."""
         self.trails.update(tracks)
         if self.video is not None:
+            drawn = annotate(image, tracks, self.trails if self.show_trails else None)
+            size = self.video_size = self.video_size or (drawn.shape[1], drawn.shape[0])
+            if (drawn.shape[1], drawn.shape[0]) != size:  # a folder of mixed sizes: the first one's
+                drawn = cv2.resize(drawn, size, interpolation=cv2.INTER_AREA)
             try:
-                self.video.write(annotate(image, tracks, self.trails if self.show_trails else None))
+                self.video.write(drawn)
             except OSError as e:
                 raise UsageError(str(e)) from None
         if self.mot is not None and rows:
