@@ -4,12 +4,14 @@ one-line errors (real processes)."""
 from __future__ import annotations
 
 import subprocess
+from pathlib import Path
 
 import cv2
 import pytest
 
 from services.sources.source import open_source
 from services.track.frames import CameraFrames
+from services.track.outputs import TrackFiles
 from services.track.records import mot_rows, unique_text
 from shared import messages as m
 from tests.helpers_up import DEMO_VIDEO
@@ -58,6 +60,18 @@ def test_frames_carry_the_camera_stamps_of_a_file(shared_data):
     assert status.info["last_seq"] == str(frames.seq - 1) and status.info["stream"] == frames.stream
 
 
+def test_runs_are_numbered_as_detect_numbers_them(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    folders = []
+    for _ in range(2):
+        files = TrackFiles(save=False, save_txt=True, show_trails=False, json_out=None, save_dir=None)
+        files.start("clip.mp4", 10.0)
+        files.close()
+        folders.append(files.save_dir)
+    assert folders == [Path("runs/track/track"), Path("runs/track/track2")]
+    assert (tmp_path / "runs/track/track/mot/clip.txt").is_file()
+
+
 @pytest.mark.parametrize(
     ("args", "says"),
     [
@@ -70,3 +84,25 @@ def test_bad_input_is_one_line_and_exit_2(args, says):
     lines = done.stderr.strip().splitlines()
     assert done.returncode == 2, done.stderr
     assert len(lines) == 1 and lines[0].startswith("visionmesh track: error: ") and says in lines[0], done.stderr
+
+
+def test_two_sources_are_two_cameras_each_with_its_video(shared_data, tmp_path):
+    """A folder of COCO images of mixed sizes, twice: cam0 and cam1, a video each with every
+    image (OpenCV's writer drops a frame of another size: they are fitted to the first)."""
+    images = shared_data / "images"
+    n = len([p for p in images.iterdir() if p.suffix == ".jpg"])
+    argv = track_argv(str(images), str(images), "--assets", str(shared_data), "--save", "--save-dir", str(tmp_path))
+    done = subprocess.run(argv, capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert [line.split(":")[0] for line in done.stdout.splitlines()] == [
+        f"unique cam0 ({images})",
+        f"unique cam1 ({images})",
+    ]
+    assert f"image 2/2 (frame {n}/{n}) {images}: " in done.stderr
+    for name in ("images.mp4", "images_1.mp4"):
+        cap = cv2.VideoCapture(str(tmp_path / name))
+        frames = 0
+        while cap.grab():
+            frames += 1
+        cap.release()
+        assert frames == n, name

@@ -1,7 +1,7 @@
 """``visionmesh track`` on the demo video against ``visionmesh up --flow lossless --no-loop`` on
 it, both real processes with the real model: the same unique counts (six persons, as the video's
-description says: six people walk in one at a time), the same objects (track id, new and end),
-and its files: MOTChallenge rows, an annotated video of every frame, JSON Lines."""
+description says: six people walk in one at a time), the same objects (track id, new and end)
+and every event at the same frame, and its files: MOTChallenge rows, an annotated video of every frame, JSON Lines."""
 
 from __future__ import annotations
 
