@@ -71,14 +71,26 @@ class EventsLog:
         if recording is not None:
             record["recording"] = recording
         record["thumbnail_jpeg"] = base64.b64encode(event.thumbnail_jpeg).decode() if event.thumbnail_jpeg else ""
+        self._emit(record)
+        self._remember(event.tracker, event.event_id)
+        return True
+
+    def write_zone(self, event: m.ZoneEvent, recording: dict | None = None) -> None:
+        """Append a zone event as a record of its own (``"record": "zone"``: an object entering,
+        leaving or loitering in a zone, or crossing a line). The monitor counts each once; it has
+        no event id, so a monitor restart does not read these back (the tracker sends none again)."""
+        record = {"record": "zone", **m.to_builtins(event)}
+        if recording is not None:
+            record["recording"] = recording
+        self._emit(record)
+
+    def _emit(self, record: dict) -> None:
         self._handler.emit(
             logging.makeLogRecord(
                 {"msg": json.dumps(record, separators=(",", ":")), "levelno": logging.INFO, "levelname": "INFO"}
             )
         )
         self._handler.flush()
-        self._remember(event.tracker, event.event_id)
-        return True
 
     def close(self) -> None:
         """Close the log file."""

@@ -3,7 +3,7 @@ count it in the parts that keep it. Pure, no Zenoh: the shell hands it its decod
 
 Items, as the shell's callbacks enqueue them:
 ``("frame", (key, FrameHeader))``, ``("detections" | "tracks" | "camera_info" | "event" |
-"status", sample)`` and ``("token", (key, alive))``.
+"zone_event" | "status", sample)`` and ``("token", (key, alive))``.
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ from services.monitor.health import FramesWaiting
 from services.monitor.metrics import Metrics
 from services.monitor.stats import Services
 from services.monitor.tally import EventTally
+from services.monitor.zone_counts import ZoneCounts
 from shared import messages as m
 
 Decode = Callable[[Any, type], Any]
@@ -41,11 +42,13 @@ class Ingest:
         recordings: RecordingPointer,
         metrics: Metrics,
         waiting: FramesWaiting,
+        zones: ZoneCounts | None = None,
     ):
         self.decode, self.parse_service = decode, parse_service
         self.cameras, self.authority, self.services = cameras, authority, services
         self.tally, self.recordings, self.metrics = tally, recordings, metrics
         self.waiting = waiting
+        self.zones = zones
         self._handlers: dict[str, Callable[[Any, int], None]] = {
             "frame": self.on_frame,
             "detections": self.on_detections,
@@ -53,6 +56,7 @@ class Ingest:
             "camera_info": self.on_camera_info,
             "event": self.on_event,
             "status": self.on_status,
+            "zone_event": self.on_zone_event,
             "token": self.on_token,
         }
 
@@ -108,10 +112,17 @@ class Ingest:
         if event is not None:
             self.tally.on_event(event)
 
+    def on_zone_event(self, sample: Any, _now: int) -> None:
+        event = self.decode(sample, m.ZoneEvent)
+        if event is not None and self.zones is not None:
+            self.zones.on_event(event)
+
     def on_status(self, sample: Any, now: int) -> None:
         status = self.decode(sample, m.Status)
         if status is None:
             return
+        if self.zones is not None:
+            self.zones.on_status(status)
         self.services.on_status(status)
         self.recordings.on_status(status)
         self.authority.on_status(status)

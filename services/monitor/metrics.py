@@ -10,7 +10,7 @@ from __future__ import annotations
 import contextlib
 import os
 import socket
-from collections.abc import Container
+from collections.abc import Callable, Container
 from importlib.metadata import PackageNotFoundError, version
 
 from prometheus_client import (
@@ -22,7 +22,7 @@ from prometheus_client import (
     disable_created_metrics,
     generate_latest,
 )
-from prometheus_client.core import CounterMetricFamily
+from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily
 from prometheus_client.registry import Collector
 
 from services.monitor.detector_counts import ALL_CAMERAS, detector_counts, skipped
@@ -64,6 +64,37 @@ class CopiedCounter(Collector):
         for labels, value in sorted(self.values.items()):
             family.add_metric(list(labels), value)
         yield family
+
+
+class ZoneSeries(Collector):
+    """The zone and line counts, read at each scrape from ``read()`` (``ZoneCounts.snapshot``
+    under the monitor's lock): occupancy now, entered and crossed per camera, shape and label."""
+
+    def __init__(self, read: Callable[[], dict], registry: CollectorRegistry):
+        self.read = read
+        registry.register(self)
+
+    def collect(self):
+        """The series, for the registry (prometheus_client calls it)."""
+        counts = self.read()
+        shape = ["camera", "zone", "label"]
+        occupancy = GaugeMetricFamily("visionmesh_zone_occupancy", "Objects in the zone now", labels=shape)
+        entered = CounterMetricFamily("visionmesh_zone_entered", "Objects that entered the zone", labels=shape)
+        crossed = CounterMetricFamily(
+            "visionmesh_line_crossed",
+            "Objects that crossed the line ('in': from the left of start→end to its right)",
+            labels=["camera", "line", "direction", "label"],
+        )
+        for name, zone in counts.get("zones", {}).items():
+            for label, n in zone["occupancy"].items():
+                occupancy.add_metric([zone["camera"], name, label], n)
+            for label, n in zone["entered"].items():
+                entered.add_metric([zone["camera"], name, label], n)
+        for name, line in counts.get("lines", {}).items():
+            for direction in ("in", "out"):
+                for label, n in line[direction].items():
+                    crossed.add_metric([line["camera"], name, direction, label], n)
+        yield from (occupancy, entered, crossed)
 
 
 class _Setter:
@@ -162,6 +193,10 @@ class Metrics:
         )
         self.build.labels(package_version()).set(1)
         self._host = socket.gethostname()
+
+    def watch_zones(self, read: Callable[[], dict]) -> None:
+        """Expose the zone and line counts that ``read()`` returns (``ZoneSeries``)."""
+        ZoneSeries(read, self.registry)
 
     def service_status(self, status, cameras: Container[str] | None = None) -> None:
         """Copy what a service's Status says: a detector's skipped frames per camera, and (on

@@ -139,6 +139,7 @@ def build_summary(snapshot: dict, objects: dict[str, int], problems: list[str]) 
         "objects": objects,
         "unique": unique_total(per_camera.values()),
         "problems": problems,
+        "zones": {"zones": snapshot.get("zones", {}), "lines": snapshot.get("lines", {})},
     }
 
 
@@ -158,5 +159,25 @@ def summary_lines(summary: dict) -> list[str]:
         f"summary: unique {summary['unique']} across cameras; objects new {objects['new']},"
         f" end {objects['end']}, without an end {objects['without_end']}"
     )
+    lines += zone_lines(summary.get("zones", {}))
     lines += [f"summary: {problem}" for problem in summary.get("problems", [])]
     return lines
+
+
+def _per_label(counts: dict) -> str:
+    return ", ".join(f"{label}={n}" for label, n in counts.items()) or "0"
+
+
+def zone_lines(zones: dict) -> list[str]:
+    """One summary line per zone (entered, occupancy at the end) and per line (crossed in, out)."""
+    out = [
+        f"summary zone {name} ({z.get('camera') or z.get('frame') or '-'}): entered {_per_label(z['entered'])};"
+        f" occupancy at the end {_per_label(z['occupancy'])}"
+        for name, z in zones.get("zones", {}).items()
+    ]
+    out += [
+        f"summary line {name} ({ln.get('camera') or ln.get('frame') or '-'}): crossed in {_per_label(ln['in'])};"
+        f" out {_per_label(ln['out'])}"
+        for name, ln in zones.get("lines", {}).items()
+    ]
+    return out

@@ -11,7 +11,8 @@ event history, which a starting monitor reads back before it handles any live ev
 ``Monitor`` is the Zenoh shell. Its parts have no Zenoh and are each built here with what they
 need: the book of cameras (book.py), the authorities' counts (authority.py), the services
 (stats.py), the frames waiting for a detector and the health verdict (health.py), the event
-tally (tally.py), the routing of messages to them (ingest.py), the stats document (report.py),
+tally (tally.py), the zone and line counts (zone_counts.py), the routing of messages to them
+(ingest.py), the stats document (report.py),
 the annotated view (view.py, fed by snapshot_query.py), the metrics (metrics.py) and the web
 server (web.py).
 """
@@ -35,12 +36,13 @@ from services.monitor.limits import EventRing, LabelCap, Refused
 from services.monitor.metrics import Metrics
 from services.monitor.report import StatsReport
 from services.monitor.run_end import RunEnd
-from services.monitor.settings import MonitorSettings, parse_http
+from services.monitor.settings import ZONE_FIELDS, MonitorSettings, check_zones, parse_http
 from services.monitor.snapshot_query import SnapshotQuery
 from services.monitor.stats import Services
 from services.monitor.tally import MAX_EVENT_IDS, EventTally
 from services.monitor.view import AnnotatedView
 from services.monitor.web import WebServer
+from services.monitor.zone_counts import ZoneCounts
 from shared import messages as m
 from shared.checks import check_writable_file
 from shared.service import Service, serve
@@ -69,6 +71,10 @@ class Monitor:
         self.waiting = FramesWaiting(s.max_cameras)
         self.authority = AuthorityCounts(self.book, s.max_cameras)
         self.tally = EventTally(self.book, self.events, self.metrics, self.log, self.recordings, self.svc.counters)
+        self.zones = ZoneCounts(
+            s.zones, s.lines, LabelCap(s.max_labels), self.svc.counters, on_zone_event=self._log_zone_event
+        )
+        self.metrics.watch_zones(self.zone_counts)
         self.ingest = Ingest(
             self.svc.decode,
             self.keys.parse_service,
@@ -79,9 +85,10 @@ class Monitor:
             self.recordings,
             self.metrics,
             self.waiting,
+            self.zones,
         )
         self.checks = HealthCheck(self.services, self.waiting, self.lock)
-        self.report = StatsReport(self.book, self.authority, self.services, self.lock)
+        self.report = StatsReport(self.book, self.authority, self.services, self.lock, zones=self.zones)
         fetch = SnapshotQuery(session, self.keys, self.svc.counters)
         self.view = AnnotatedView(self.book, self.lock, fetch, s.view_fps, self.svc.guard, self.svc.stop_event)
         self.inbox: queue.SimpleQueue = queue.SimpleQueue()
@@ -111,6 +118,20 @@ class Monitor:
     def health(self) -> list[str]:
         """Why /healthz is 503: each stage down or stalled ([] when healthy)."""
         return self.checks.reasons()
+
+    def zone_counts(self) -> dict:
+        """Each zone's and line's counts (``ZoneCounts.snapshot``)."""
+        with self.lock:
+            return self.zones.snapshot()
+
+    def zone_geometry(self) -> dict:
+        """``/api/zones``: each zone's and line's shape with its counts."""
+        with self.lock:
+            return self.zones.geometry()
+
+    def _log_zone_event(self, event: m.ZoneEvent) -> None:
+        if self.log is not None:
+            self.log.write_zone(event, self.recordings.pointer(event.stamp_ns))
 
     def recent_events(self) -> list[m.TrackEvent]:
         with self.lock:
@@ -147,6 +168,7 @@ class Monitor:
             sess.declare_subscriber(k.tracks("*"), self._enqueue("tracks")),
             sess.declare_subscriber(k.camera_info("*"), self._enqueue("camera_info")),  # ~1/s: its pose
             sess.declare_subscriber(k.events("*"), self._enqueue("event")),
+            sess.declare_subscriber(k.zones("*"), self._enqueue("zone_event")),
             sess.declare_subscriber(k.status("*", "*"), self._enqueue("status")),
             sess.liveliness().declare_subscriber(k.liveliness("*", "*"), self._on_token, history=True),
             sess.declare_queryable(k.monitor_stats(), self._on_stats_query),
@@ -241,11 +263,12 @@ class Monitor:
 
 
 def add_arguments(parser) -> None:
-    add_flags(parser, MonitorSettings)
+    add_flags(parser, MonitorSettings, skip=ZONE_FIELDS)
 
 
 def main(args) -> int:
     s = load(MonitorSettings, "monitor", args)
+    check_zones(s)
     if s.http:
         parse_http(s.http)
     check_writable_file(s.summary_json, "summary_json")

@@ -6,6 +6,7 @@ from typing import Annotated
 
 from msgspec import Meta
 
+from services.zones.spec import LineSpec, ZoneSpec
 from shared.settings import CommonSettings, UsageError
 
 
@@ -51,6 +52,30 @@ class MonitorSettings(CommonSettings, kw_only=True, forbid_unknown_fields=True):
             " addresses, its own address and host name (DNS-rebinding guard; '*': any)"
         ),
     ] = []  # noqa: RUF012
+    clips: Annotated[
+        str, Meta(description="serve the clips folder of 'visionmesh record --clips' at /clips/ ('' for none)")
+    ] = ""
+    # The settings file's top-level [[zones]] and [[lines]] (services/zones/spec.py), for drawing
+    # them over the view with their counts; the tracker counts them.
+    zones: Annotated[list[ZoneSpec], Meta(description="zones to draw and count ([[zones]])")] = []  # noqa: RUF012
+    lines: Annotated[list[LineSpec], Meta(description="lines to draw and count ([[lines]])")] = []  # noqa: RUF012
+
+
+ZONE_FIELDS = ("zones", "lines")
+"""Settings that are tables of the settings file, never flags."""
+
+
+def check_zones(s: MonitorSettings) -> None:
+    """Each zone and line checked as the tracker checks them (UsageError, exit 2), and no name
+    given twice."""
+    names = [z.name for z in s.zones] + [line.name for line in s.lines]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise UsageError(f"invalid zone settings: the name {twice[0]!r} is used twice")
+    for zone in s.zones:
+        zone.check()
+    for line in s.lines:
+        line.check()
 
 
 def parse_http(address: str) -> tuple[str, int]:

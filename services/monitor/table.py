@@ -17,6 +17,23 @@ def service_state(s: dict) -> str:
     return s.get("state", "") if s.get("up") else "DOWN"
 
 
+def _labels(counts: dict) -> str:
+    return ", ".join(f"{k}={v}" for k, v in counts.items()) or "0"
+
+
+def zone_rows(stats: dict) -> list[str]:
+    """A row per zone (occupancy now, entered) and per line (crossed in, out), per label."""
+    rows = [
+        f"zone {name:<16} occupancy {_labels(z.get('occupancy', {}))}   entered {_labels(z.get('entered', {}))}"
+        for name, z in stats.get("zones", {}).items()
+    ]
+    rows += [
+        f"line {name:<16} in {_labels(ln.get('in', {}))}   out {_labels(ln.get('out', {}))}"
+        for name, ln in stats.get("lines", {}).items()
+    ]
+    return rows
+
+
 def stats_table(stats: dict) -> str:
     lines = []
     for cam, c in sorted(stats.get("cameras", {}).items()):
@@ -41,6 +58,7 @@ def stats_table(stats: dict) -> str:
             f"  {'inference':<11}{'':>7}{'':>9}{'':>7}{_f(inf.get('p50')):>9}"
             f"{_f(inf.get('p95')):>9}{_f(inf.get('p99')):>9}"
         )
+    lines += zone_rows(stats)
     services = stats.get("services", [])
     if services:
         lines.append(f"{'service':<10}{'instance':<22}{'state':<15}{'restarts':>9}{'decode errors':>15}")

@@ -172,6 +172,7 @@ class WebServer:
         app.router.add_get("/metrics", self.metrics)
         app.router.add_get("/api/stats", self.stats)
         app.router.add_get("/api/events", self.events)
+        app.router.add_get("/api/zones", self.zones)
         app.router.add_get("/api/frame/{camera}.jpg", self.frame)
         return app
 
@@ -239,6 +240,11 @@ class WebServer:
 
     async def stats(self, _request) -> web.Response:
         return web.Response(text=json.dumps(self.monitor.snapshot()), content_type="application/json")
+
+    async def zones(self, _request) -> web.Response:
+        """Each zone's and line's shape with its counts (``ZoneCounts.geometry``)."""
+        geometry = getattr(self.monitor, "zone_geometry", None)
+        return web.json_response(geometry() if geometry is not None else {"zones": [], "lines": []})
 
     async def events(self, _request) -> web.Response:
         out = []
