@@ -101,6 +101,13 @@ ENTRIES: tuple[Entry, ...] = (
         compose=("ros2",),
     ),
     Entry("detect", "services.detector.detect_cli", "one-shot detection on images, folders and videos", run="run"),
+    Entry(
+        "track",
+        "services.track.cli",
+        "detect and track sources in one process, like yolo track (the pipeline's model and tracker, no Zenoh)",
+        run="run",
+    ),
+    Entry("calibrate", "services.zones.calibrate", "a plain camera's ground plane from point pairs", run="run"),
     Entry("track-mot", "services.mot.track_mot", "run the tracker on a MOTChallenge detection file", run="run"),
     Entry("list", _TOPICS, "list live services and active keys", COMMON, "add_list_arguments", "list_main"),
     Entry("echo", _TOPICS, "print messages on a key as JSON or YAML", COMMON, "add_echo_arguments", "echo_main"),
@@ -136,6 +143,12 @@ ENTRIES: tuple[Entry, ...] = (
         "serve the pipeline live to Foxglove (WebSocket)",
         "FoxgloveSettings",
         up="extra",
+    ),
+    Entry(
+        "mqtt",
+        "services.mqtt.service",
+        "publish events and counts to an MQTT broker in Frigate's topic layout",
+        "MqttSettings",
     ),
     Entry("bench", "bench.__main__", "run the benchmark suite"),
 )
