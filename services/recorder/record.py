@@ -31,6 +31,9 @@ from foxglove.mcap import MCAPCompression, MCAPWriteOptions, MCAPWriter
 from msgspec import Meta
 
 from services.recorder.bag_metadata import write_bag_metadata
+from services.recorder.clip_files import ClipFile, McapClip, Mp4Clip
+from services.recorder.clip_index import ClipFolder
+from services.recorder.clips import ClipMaker
 from services.recorder.convert import Images, Mirror, file_metadata
 from services.recorder.tap import Tap
 from shared import messages as m
@@ -81,6 +84,21 @@ class RecordSettings(CommonSettings, kw_only=True, forbid_unknown_fields=True):
         Literal["humble", "jazzy", "kilted", "rolling"], Meta(description="ROS 2 message definitions")
     ] = "jazzy"
     overwrite: Annotated[bool, Meta(description="replace existing files")] = False
+    clips: Annotated[
+        str, Meta(description="also write a clip per track and per zone event into this folder (with clips.jsonl)")
+    ] = ""
+    pre_roll_s: Annotated[float, Meta(description="seconds of media time in a clip before its event", ge=0)] = 5.0
+    post_roll_s: Annotated[float, Meta(description="seconds of media time in a clip after its event", ge=0)] = 5.0
+    clip_format: Annotated[
+        Literal["mcap", "mp4"], Meta(description="clips as MCAP (a ROS 2 bag, every message) or MP4 (the frames)")
+    ] = "mcap"
+    clip_fps: Annotated[float, Meta(description="frame rate of MP4 clips", gt=0, le=240)] = 15.0
+    clips_max_mb: Annotated[
+        float, Meta(description="keep the clips within this many MB, the oldest deleted first (0: no limit)", ge=0)
+    ] = 1000.0
+    clips_max_age_h: Annotated[float, Meta(description="delete clips older than this many hours (0: never)", ge=0)] = (
+        0.0
+    )
 
 
 def split_paths(output: str, split: bool):
@@ -166,8 +184,15 @@ class Recorder:
     def __init__(self, session: zenoh.Session, s: RecordSettings):
         self.s = s
         self.ctx = foxglove.Context()
-        self.files = SplitWriter(self.ctx, s)  # first: a bad OUT stops here, before any service
+        if not s.output and not s.clips:
+            raise UsageError("give OUT.mcap, --clips DIR, or both")
+        # first: a bad OUT stops here, before any service
+        self.files = SplitWriter(self.ctx, s) if s.output else None
+        self.clips = make_clips(s, {}) if s.clips else None
         self.svc = Service(session, "tool", msgspec.structs.replace(s, instance=s.instance or f"record-{os.getpid()}"))
+        if self.clips is not None:
+            self.clips.counters = self.clips.folder.counters = self.svc.counters
+            self.svc.info.update(clips=str(Path(s.clips).resolve()))
         self.mirror = Mirror(self.ctx, s.images, s.jpeg_quality, s.ros_distro, exact=s.exact)
         self._checked = time.monotonic()
         filters = s.keys or [f"{s.prefix}/**"]
@@ -199,9 +224,17 @@ class Recorder:
         )
 
     def _announce_file(self) -> None:
+        if self.files is None:
+            return
         self.svc.info.update(output=str(self.files.paths[-1].resolve()), output_start_ns=str(self.files.start_ns))
 
     def _write(self, key: str, encoding: str, payload: bytes, recv_ns: int) -> None:
+        if self.clips is not None:
+            self.clips.handle(key, encoding, payload, recv_ns)
+        if self.files is None:
+            self.svc.counters["written"] += 1
+            self._housekeeping()
+            return
         if not self.files.started:
             self.files.start_ns, self.files.started = recv_ns, True
             self._announce_file()
@@ -221,6 +254,10 @@ class Recorder:
         if now - self._checked < 0.25:
             return
         self._checked = now
+        if self.clips is not None:
+            self.clips.idle()
+        if self.files is None:
+            return
         if self.files.maybe_split():
             self.svc.counters["files"] = len(self.files.paths)
             self._announce_file()
@@ -229,7 +266,9 @@ class Recorder:
 
     def run(self) -> int:
         self.svc.ready()
-        self.svc.log.info("recording %s to %s", self.svc.info["keys"], self.files.paths[0])
+        where = [str(self.files.paths[0])] if self.files is not None else []
+        where += [f"clips in {self.s.clips}"] if self.s.clips else []
+        self.svc.log.info("recording %s to %s", self.svc.info["keys"], ", ".join(where))
         started = time.monotonic()
         while not self.svc.stop_event.wait(0.2):
             if self.s.duration and time.monotonic() - started >= self.s.duration:
@@ -244,14 +283,16 @@ class Recorder:
         if self._finished is not None:
             return self._finished
         self.tap.close()
+        if self.clips is not None:
+            self.clips.close()
         try:
-            bag = self.files.close()
+            bag = self.files.close() if self.files is not None else None
             if bag is not None:
                 self.svc.log.info("wrote %s", bag)
         except (OSError, ValueError) as exc:
             self.svc.log.warning("cannot write the bag folder's metadata.yaml: %s", exc)
         c = self.svc.counters
-        files = ", ".join(map(str, self.files.paths))
+        files = ", ".join(map(str, self.files.paths if self.files is not None else [self.s.clips]))
         dropped, missed = c["dropped"], c.get("frames_missed", 0)
         if dropped or missed:
             self.svc.log.error(
@@ -274,8 +315,25 @@ class Recorder:
         self.svc.close()
 
 
+def make_clips(s: RecordSettings, counters: dict) -> ClipMaker:
+    """The clip part of ``--clips DIR``, its files in ``--clip-format``."""
+
+    def open_file(path: Path) -> ClipFile:
+        if s.clip_format == "mp4":
+            return Mp4Clip(path, s.clip_fps)
+        return McapClip(path, s.prefix, s.images, s.jpeg_quality, s.ros_distro)
+
+    try:
+        folder = ClipFolder(s.clips, int(s.clips_max_mb * 1e6), s.clips_max_age_h * 3600, counters)
+    except OSError as exc:
+        raise UsageError(f"cannot write clips to {s.clips}: {exc.strerror or exc}") from None
+    return ClipMaker(folder, open_file, s.clip_format, s.pre_roll_s, s.post_roll_s, counters)
+
+
 def add_arguments(parser) -> None:
-    parser.add_argument("output", metavar="OUT.mcap", help="file to write, or a folder for split files")
+    parser.add_argument(
+        "output", metavar="OUT.mcap", nargs="?", default=None, help="file to write, or a folder for split files"
+    )
     parser.add_argument(
         "keys", nargs="*", metavar="KEY", default=None, help="key expressions to record (default: <prefix>/**)"
     )
