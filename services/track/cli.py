@@ -199,22 +199,3 @@ def run(args: argparse.Namespace) -> int:
         for _spec, source in sources:
             source.close()
     return 0
-
-
-def main(argv: list[str]) -> int:
-    """As ``visionmesh track`` runs it (services/cli.py): one error line and exit 2 for bad input."""
-    from shared.settings import new_parser
-
-    try:
-        parser = new_parser(PROG, HELP)
-        add_arguments(parser)
-        return run(parser.parse_args(argv))
-    except UsageError as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:  # before the first frame (a model still loading)
-        return 130
-
-
-if __name__ == "__main__":  # python -m services.track.cli, until the registry names `track`
-    sys.exit(main(sys.argv[1:]))

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from shared import messages as m
-from shared.procs import ManagedProcess, free_port, wait_for
+from shared.procs import ManagedProcess, free_port, visionmesh, wait_for
 from tests.conftest import needs_tool
 from tests.samples import event
 
@@ -88,7 +88,7 @@ def rig(tmp_path):
         service = ManagedProcess(
             "mqtt",
             [
-                *_visionmesh("mqtt", "-l", endpoint, "--no-multicast-scouting", "--broker", f"127.0.0.1:{broker_port}"),
+                *visionmesh("mqtt", "-l", endpoint, "--no-multicast-scouting", "--broker", f"127.0.0.1:{broker_port}"),
             ],
             tmp_path,
         )
@@ -106,21 +106,6 @@ def rig(tmp_path):
             sub.close()
         for proc in reversed(procs):
             proc.stop()
-
-
-def _visionmesh(*args: str) -> list[str]:
-    from shared import registry
-    from shared.procs import visionmesh
-
-    if "mqtt" in registry.BY_NAME:
-        return visionmesh(*args)
-    runner = (  # until the command is registered: the same module, through its own entry points
-        "import sys; from services.mqtt import service as s; from shared.settings import new_parser;"
-        " p = new_parser('visionmesh mqtt', ''); s.add_arguments(p); sys.exit(s.main(p.parse_args(sys.argv[2:])))"
-    )
-    import sys
-
-    return [sys.executable, "-c", runner, *args]
 
 
 def _publish(session, ev: m.TrackEvent) -> None:
