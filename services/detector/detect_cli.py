@@ -165,7 +165,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def _colour(class_id: int) -> tuple[int, int, int]:
     # A fixed, well-spread hue per class so the same class keeps its colour across images.
     hue = (class_id * 47) % 180
-    bgr = cv2.cvtColor(np.uint8([[[hue, 220, 255]]]), cv2.COLOR_HSV2BGR)[0, 0]
+    bgr = cv2.cvtColor(np.array([[[hue, 220, 255]]], dtype=np.uint8), cv2.COLOR_HSV2BGR)[0, 0]
     return int(bgr[0]), int(bgr[1]), int(bgr[2])
 
 
@@ -261,22 +261,25 @@ class _Outputs:
         if frame is not None:
             record = {"image": item.spec, "frame": frame, "width": w, "height": h, "detections": dets}
         self.out.write(self.encoder.encode(record) + b"\n")
-        drawn = draw(img, dets) if self.args.save or self.args.save_annotated else None
-        stem = item.stem if frame is None else frame_stem(item.stem, frame)
-        if self.args.save_txt:
-            lines = yolo_lines(dets, w, h, self.args.save_conf)
-            write_labels(self.save_dir / "labels" / f"{stem}.txt", lines)
         if self.args.save_annotated is not None:
             name = item.name if frame is None else f"{frame_stem(item.stem, frame)}.jpg"
-            _write_image(self.args.save_annotated / self.unique(name), drawn)
+            _write_image(self.args.save_annotated / self.unique(name), draw(img, dets))
+        if self.save_dir is not None:  # --save or --save-txt
+            self._save(self.save_dir, item, img, dets, frame)
+
+    def _save(self, save_dir: Path, item: Item, img: np.ndarray, dets: list[dict], frame: int | None) -> None:
+        h, w = img.shape[:2]
+        if self.args.save_txt:
+            stem = item.stem if frame is None else frame_stem(item.stem, frame)
+            write_labels(save_dir / "labels" / f"{stem}.txt", yolo_lines(dets, w, h, self.args.save_conf))
         if self.args.save and frame is None:
-            _write_image(self.save_dir / self.unique(item.name), drawn)
+            _write_image(save_dir / self.unique(item.name), draw(img, dets))
         elif self.args.save:
             if self.video is None:
                 fps = source_fps(item) / self.args.vid_stride
-                self.video = VideoSink(self.save_dir / self.unique(video_name(item.name)), fps)
+                self.video = VideoSink(save_dir / self.unique(video_name(item.name)), fps)
             try:
-                self.video.write(drawn)
+                self.video.write(draw(img, dets))
             except OSError as e:
                 raise UsageError(str(e)) from None
 

@@ -128,6 +128,7 @@ def _capture(item: Item) -> cv2.VideoCapture:
 
 def frames(item: Item, stride: int = 1) -> Iterator[tuple[int, np.ndarray]]:
     """(frame index, BGR image) of every ``stride``-th frame of a video, recording or stream."""
+    all_frames: Iterator[np.ndarray]
     if is_recording(item.spec):  # the replay source's frames, as fast as they decode
         from services.sources.recording import read_frames
 
