@@ -70,7 +70,7 @@ def check_camera_id(camera_id: str) -> str:
 class Keys:
     prefix: str = "vm"
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         check_prefix(self.prefix)
 
     def stream(self, camera: str, stream: str) -> str:

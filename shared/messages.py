@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import Annotated, Any, ClassVar, Literal
+from typing import Annotated, Any, ClassVar, Literal, TypeVar, cast
 
 import msgspec
 from msgspec import Meta, Struct
@@ -128,7 +128,8 @@ def encode_header(header: FrameHeader) -> bytes:
 _HEADER_DECODER = None
 
 
-def decode_header(attachment) -> FrameHeader | None:
+def decode_header(attachment: Any) -> FrameHeader | None:
+    """The FrameHeader of a sample's attachment (a ``zenoh.ZBytes``), None if absent or malformed."""
     global _HEADER_DECODER
     if attachment is None:
         return None
@@ -480,7 +481,7 @@ class CameraInfo(Message, kw_only=True):
     ] = []
 
     @classmethod
-    def of(cls, camera_id: str, stamp_ns: int, intr, frame_id: str, transform=None) -> CameraInfo:
+    def of(cls, camera_id: str, stamp_ns: int, intr: Any, frame_id: str, transform: Any = None) -> CameraInfo:
         """From ``shared.geometry.Intrinsics`` (or anything with its fields) and, where the
         camera has extrinsics, a ``shared.geometry.StaticTransform`` from base to optical."""
         return cls(
@@ -546,6 +547,7 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     Motion,
     ZoneEvent,
 )
+M = TypeVar("M", bound=Message)
 _BY_ENCODING = {t.wire_encoding(): t for t in MESSAGE_TYPES}
 _ENCODER = msgspec.msgpack.Encoder()
 _DECODERS = {t: msgspec.msgpack.Decoder(t) for t in MESSAGE_TYPES}
@@ -563,7 +565,7 @@ def type_for_encoding(encoding: str) -> type[Message] | None:
     return _BY_ENCODING.get(encoding)
 
 
-def decode(payload, expected: type[Message], encoding: str | None = None, max_bytes: int = MAX_PAYLOAD_BYTES):
+def decode(payload: Any, expected: type[M], encoding: str | None = None, max_bytes: int = MAX_PAYLOAD_BYTES) -> M:
     """Decode ``payload`` (bytes-like) as ``expected`` or raise DecodeError.
 
     The size limit is checked before any decoding; the semantic checks afterwards catch what
@@ -575,7 +577,7 @@ def decode(payload, expected: type[Message], encoding: str | None = None, max_by
     if encoding is not None and encoding != expected.wire_encoding():
         raise DecodeError(f"expected {expected.wire_encoding()}, got {encoding!r}")
     try:
-        msg = _DECODERS[expected].decode(payload)
+        msg = cast("M", _DECODERS[expected].decode(payload))
     except (msgspec.DecodeError, msgspec.ValidationError) as exc:
         raise DecodeError(f"{expected.__name__}: {exc}") from None
     check = _CHECKS.get(expected)
@@ -631,7 +633,7 @@ def _check_event(msg: TrackEvent) -> None:
         raise DecodeError("TrackEvent: last_seen_ns before first_seen_ns")
 
 
-def _check_3d(values, what: str) -> None:
+def _check_3d(values: list[float] | None, what: str) -> None:
     if values is not None and not all(math.isfinite(v) for v in values):
         raise DecodeError(f"{what}: non-finite 3D value")
 
@@ -699,7 +701,7 @@ def to_builtins(msg: Message, summarize_data: bool = True) -> dict:
     return out
 
 
-def _enc_hook(obj):
+def _enc_hook(obj: Any) -> Any:
     if isinstance(obj, memoryview):
         return bytes(obj)
     raise NotImplementedError(type(obj))

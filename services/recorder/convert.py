@@ -238,11 +238,11 @@ class Mirror:
             self.undecodable += 1
             self._log_exact(key, EXACT_ENCODING, {META_ENCODING: encoding}, payload, recv_ns)
             return
-        if msg_type is m.Frame:
+        if isinstance(msg, m.Frame):
             self._count_frame(msg)
         if msg_type in (m.Frame, m.DepthFrame) and self.images == "none":
             return
-        if msg_type is m.Frame:
+        if isinstance(msg, m.Frame):
             msg, payload = self._image(msg, payload)
         self._log_exact(
             key, EXACT_ENCODING, {META_ENCODING: encoding, META_SCHEMA: msg_type.schema_name()}, payload, recv_ns

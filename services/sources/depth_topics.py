@@ -150,9 +150,9 @@ def camera_info(entry) -> tuple[Intrinsics, StaticTransform | None]:
         intr = Intrinsics.of(info)
         transform = None
         if info.base_frame_id and len(info.base_from_optical) == 7:
-            values = info.base_from_optical
+            x, y, z, qx, qy, qz, qw = info.base_from_optical
             transform = StaticTransform(
-                tuple(values[:3]), tuple(values[3:]), info.base_frame_id, info.frame_id or "camera_optical_frame"
+                (x, y, z), (qx, qy, qz, qw), info.base_frame_id, info.frame_id or "camera_optical_frame"
             )
     except _BAD as exc:
         raise Rejected(EDGE, "camera_info", f"{entry.topic}: {exc}") from None

@@ -23,8 +23,9 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import TypeVar
 
 from services.zones.shapes import (
     XY,
@@ -36,6 +37,7 @@ from services.zones.shapes import (
 )
 from services.zones.spec import IMAGE, LineSpec, ZoneSettings, ZoneSpec
 
+T = TypeVar("T")
 SPEED_SMOOTHING = 0.5
 """Weight of the newest step in the ground speed (an exponential average over sightings)."""
 
@@ -426,9 +428,9 @@ def _with_direction(event: ZoneEvent, direction: str) -> ZoneEvent:
     return replace(event, direction=direction)
 
 
-def _by(items, keep, key) -> dict:
+def _by(items: list[T], keep: Callable[[T], bool], key: Callable[[T], str]) -> dict[str, list[T]]:
     """``items`` that ``keep`` accepts, grouped by ``key`` (a camera or a frame), order kept."""
-    out: dict = {}
+    out: dict[str, list[T]] = {}
     for item in items:
         if keep(item):
             out.setdefault(key(item), []).append(item)
