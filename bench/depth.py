@@ -25,7 +25,6 @@ from bench.common import Row, interleaved, median
 from services.detector.localize import DepthLocalizer
 from services.tracker.spatial import Spatial
 from shared import messages as m
-from shared.frames import header_bytes
 from shared.geometry import Intrinsics, StaticTransform, localize
 from shared.procs import free_port, wait_for
 from shared.service import Service
@@ -70,7 +69,7 @@ def _send(session: zenoh.Session, depth: np.ndarray) -> None:
         "vm/cam0/depth",
         m.encode(msg),
         encoding=m.DepthFrame.wire_encoding(),
-        attachment=header_bytes(m.FrameHeader(0, STAMP, "", "")),
+        attachment=m.encode_header(m.FrameHeader(0, STAMP, "", "")),
     )
 
 

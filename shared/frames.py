@@ -8,7 +8,6 @@ with the frame's own width and height, before anything is decoded.
 from __future__ import annotations
 
 import cv2
-import msgspec
 import numpy as np
 
 from shared import messages as m
@@ -21,15 +20,6 @@ _SOF_MARKERS = frozenset({0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 
 
 class FrameTooLarge(m.DecodeError):
     """A frame over the pixel bound, or a JPEG whose header does not match the frame; counted."""
-
-
-_HEADER_ENCODER = msgspec.msgpack.Encoder()
-
-
-def header_bytes(header: m.FrameHeader) -> bytes:
-    """A FrameHeader as the attachment of the frame it describes (``m.encode``'s bytes;
-    ``m.encode`` is typed for Messages only)."""
-    return _HEADER_ENCODER.encode(header)
 
 
 def jpeg_dimensions(data) -> tuple[int, int] | None:

@@ -20,7 +20,7 @@ from msgspec import Meta
 from services.motion.core import MotionConfig, MotionDetector, parse_polygon
 from services.motion.filters import FilterChain, parse_chain
 from shared import messages as m
-from shared.frames import frame_image, header_bytes
+from shared.frames import frame_image
 from shared.handlers import LatestPerKey
 from shared.service import Service, about_frame, serve
 from shared.settings import CommonSettings, UsageError, add_flags, load
@@ -159,6 +159,11 @@ class MotionService:
         if detector is None or stream != frame.stream:  # a new camera run: a new background
             detector = MotionDetector(self.config)
             self.detectors[frame.camera_id] = (frame.stream, detector)
+            # Both publishers now, before the work on the first frame: in tests the first
+            # filtered frame, put right after its publisher was declared, was at times lost.
+            self._pub(frame.camera_id, "motion")
+            if self.chain is not None:
+                self._pub(frame.camera_id, "filtered")
         result = detector(image)
         motion_ms = (time.perf_counter() - t0) * 1e3
         self.motion_ms.append(motion_ms)
@@ -190,7 +195,7 @@ class MotionService:
             stream=frame.stream,
             publish_ns=time.time_ns(),
         )
-        header = header_bytes(m.FrameHeader(frame.seq, frame.stamp_ns, "", frame.stream))
+        header = m.encode_header(m.FrameHeader(frame.seq, frame.stamp_ns, "", frame.stream))
         with self.svc.guard("publish"):
             self._pub(frame.camera_id, "filtered").put(m.encode(out), attachment=header)
         self.svc.counters["frames_filtered"] += 1

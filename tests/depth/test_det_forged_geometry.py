@@ -15,7 +15,6 @@ import zenoh
 
 from services.detector.localize import MAX_DEPTH_CAMERAS
 from shared import messages as m
-from shared.frames import header_bytes
 from shared.procs import wait_for
 from tests.depth.scene import CAMERA_INFO, camera_pose, scene
 
@@ -30,7 +29,7 @@ def _put(session, key: str, msg, seq: int = 0, stamp: int = STAMP) -> None:
         key,
         m.encode(msg),
         encoding=type(msg).wire_encoding(),
-        attachment=header_bytes(m.FrameHeader(seq, stamp, "", "s1")),
+        attachment=m.encode_header(m.FrameHeader(seq, stamp, "", "s1")),
         congestion_control=zenoh.CongestionControl.BLOCK,
     )
 

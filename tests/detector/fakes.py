@@ -18,7 +18,6 @@ import zenoh
 from services.detector.letterbox import LetterboxTransform
 from services.detector.model import Detections
 from shared import messages as m
-from shared.frames import header_bytes
 from shared.keys import Keys
 from shared.service import RateLimitedLog
 
@@ -43,7 +42,7 @@ class FakeSample:
 
 def frame_sample(frame: m.Frame, attachment: bool = True, prefix: str = "vm") -> Any:
     """A Frame as the frame subscription gets it, with its FrameHeader attachment."""
-    header = header_bytes(m.FrameHeader(frame.seq, frame.stamp_ns, "", frame.stream)) if attachment else None
+    header = m.encode_header(m.FrameHeader(frame.seq, frame.stamp_ns, "", frame.stream)) if attachment else None
     return FakeSample(
         f"{prefix}/{frame.camera_id}/frame",
         Bytes(m.encode(frame)),

@@ -12,7 +12,6 @@ import zenoh
 
 from services.detector.service import DetectorService, DetectorSettings
 from shared import messages as m
-from shared.frames import header_bytes
 from shared.procs import free_port, wait_for
 from shared.zsession import closed_config
 from tests.detector.fakes import FakeModel, frame
@@ -102,7 +101,7 @@ class _Sample:
     def __init__(self, f: m.Frame):
         self.key_expr = f"vm/{f.camera_id}/frame"
         self.payload = zenoh.ZBytes(m.encode(f))
-        self.attachment = zenoh.ZBytes(header_bytes(m.FrameHeader(f.seq, f.stamp_ns, "", f.stream)))
+        self.attachment = zenoh.ZBytes(m.encode_header(m.FrameHeader(f.seq, f.stamp_ns, "", f.stream)))
         self.encoding = zenoh.Encoding(m.Frame.wire_encoding())
 
 
