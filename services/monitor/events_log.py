@@ -17,6 +17,7 @@ import json
 import logging
 import logging.handlers
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from services.monitor.limits import BoundedMap
@@ -31,8 +32,16 @@ class EventsLog:
     """Tracker runs remembered, the least recently written forgotten first (an event of a run
     forgotten that long ago would be written again)."""
 
-    def __init__(self, path: str | Path, max_bytes: int = 10 * 1024 * 1024, backups: int = 5):
+    def __init__(
+        self,
+        path: str | Path,
+        max_bytes: int = 10 * 1024 * 1024,
+        backups: int = 5,
+        clip_link: Callable[[m.TrackEvent | m.ZoneEvent], str] | None = None,
+    ):
+        """``clip_link(event)``: the link of the event's clip (``--clips``), kept as ``"clip"``."""
         self.path = Path(path)
+        self.clip_link = clip_link
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.last_id: dict[str, int] = {}
         self.evicted = 0  # tracker runs forgotten (MAX_RUNS)
@@ -70,6 +79,8 @@ class EventsLog:
         record = m.to_builtins(event, summarize_data=False)
         if recording is not None:
             record["recording"] = recording
+        if self.clip_link is not None:
+            record["clip"] = self.clip_link(event)
         record["thumbnail_jpeg"] = base64.b64encode(event.thumbnail_jpeg).decode() if event.thumbnail_jpeg else ""
         self._emit(record)
         self._remember(event.tracker, event.event_id)
@@ -82,6 +93,8 @@ class EventsLog:
         record = {"record": "zone", **m.to_builtins(event)}
         if recording is not None:
             record["recording"] = recording
+        if self.clip_link is not None:
+            record["clip"] = self.clip_link(event)
         self._emit(record)
 
     def _emit(self, record: dict) -> None:

@@ -29,6 +29,7 @@ import zenoh
 
 from services.monitor.authority import AuthorityCounts
 from services.monitor.book import CameraBook
+from services.monitor.clips import ClipLinks
 from services.monitor.events_log import EventsLog, RecordingPointer
 from services.monitor.health import FramesWaiting, HealthCheck
 from services.monitor.ingest import Ingest
@@ -66,7 +67,11 @@ class Monitor:
         self.metrics = Metrics()
         self.services = Services(s.max_services, s.camera_ttl_s, on_evict=self.metrics.forget_service)
         self.events = EventRing(s.recent_events, int(s.recent_events_mb * 2**20), int(s.max_thumbnail_kb * 1024))
-        self.log = EventsLog(s.events_log, int(s.events_log_max_mb * 1024 * 1024)) if s.events_log else None
+        self.clips = ClipLinks(s.clips, s.clip_format) if s.clips else None  # record --clips: linked, served
+        link = self.clips.link if self.clips is not None else None
+        self.log = (
+            EventsLog(s.events_log, int(s.events_log_max_mb * 1024 * 1024), clip_link=link) if s.events_log else None
+        )
         self.recordings = RecordingPointer()  # where each logged event is in a running recording
         self.waiting = FramesWaiting(s.max_cameras)
         self.authority = AuthorityCounts(self.book, s.max_cameras)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, Literal
 
 from msgspec import Meta
 
@@ -55,6 +55,9 @@ class MonitorSettings(CommonSettings, kw_only=True, forbid_unknown_fields=True):
     clips: Annotated[
         str, Meta(description="serve the clips folder of 'visionmesh record --clips' at /clips/ ('' for none)")
     ] = ""
+    clip_format: Annotated[
+        Literal["mcap", "mp4"], Meta(description="the format of those clips ('record --clip-format'), for the links")
+    ] = "mcap"
     # The settings file's top-level [[zones]] and [[lines]] (services/zones/spec.py), for drawing
     # them over the view with their counts; the tracker counts them.
     zones: Annotated[list[ZoneSpec], Meta(description="zones to draw and count ([[zones]])")] = []  # noqa: RUF012

@@ -4,7 +4,7 @@ Every request goes through one validation boundary (``check_request``, in one mi
 it answers only requests whose ``Host`` is a loopback name, an IP address, the address it is
 bound to, this host's name or one of ``allowed_hosts`` (``*``: any): a web page elsewhere that
 rebinds its own DNS name to 127.0.0.1 gets 421, not the stats. Only ``GET``/``HEAD`` of a known
-route with a valid camera name and a URL of at most ``MAX_URL`` characters gets further. A
+route with a valid camera name (and clip name) and a URL of at most ``MAX_URL`` characters gets further. A
 malformed request (a huge header) gets aiohttp's 400 and one rate-limited log line, never a
 traceback. Each refusal is counted as ``rejected.http.<reason>``.
 """
@@ -24,6 +24,7 @@ from typing import Protocol
 
 from aiohttp import web
 
+from services.monitor.clips import ClipLinks, check_clip_name
 from services.monitor.metrics import CONTENT_TYPE_LATEST
 from shared.keys import check_name
 from shared.service import RateLimitedLog
@@ -44,10 +45,17 @@ def count_rejected(counters: dict, reason: str) -> None:
 
 
 def check_request(
-    method: str, path_qs: str, host: str | None, allowed: frozenset[str], routed: bool, camera: str | None
+    method: str,
+    path_qs: str,
+    host: str | None,
+    allowed: frozenset[str],
+    routed: bool,
+    camera: str | None,
+    clip: str | None = None,
 ) -> tuple[int, str, str] | None:
     """Why a request is refused, as (status, reason, text), or None to answer it. ``routed``:
-    it names a route the server has; ``camera``: the camera the route names, if any."""
+    it names a route the server has; ``camera``: the camera the route names, if any; ``clip``:
+    the clip file name ``/clips/<name>`` names, if any (a clip's name, no path)."""
     if not host_allowed(host, allowed):
         return 421, "bad_host", "unknown Host\n"
     if method not in METHODS:
@@ -61,6 +69,8 @@ def check_request(
             check_name(camera, "camera")
         except ValueError:
             return 400, "bad_camera", "invalid camera name\n"
+    if clip is not None and not check_clip_name(clip):
+        return 400, "bad_clip", "invalid clip name\n"
     return None
 
 
@@ -149,6 +159,7 @@ class WebServer:
             self.allowed_hosts,
             routed,
             request.match_info.get("camera") if routed else None,
+            request.match_info.get("clip") if routed else None,
         )
         if refused is None:
             return await handler(request)
@@ -174,6 +185,7 @@ class WebServer:
         app.router.add_get("/api/events", self.events)
         app.router.add_get("/api/zones", self.zones)
         app.router.add_get("/api/frame/{camera}.jpg", self.frame)
+        app.router.add_get("/clips/{clip}", self.clip)
         return app
 
     def _bind(self) -> socket.socket:
@@ -247,6 +259,7 @@ class WebServer:
         return web.json_response(geometry() if geometry is not None else {"zones": [], "lines": []})
 
     async def events(self, _request) -> web.Response:
+        clips = getattr(self.monitor, "clips", None)
         out = []
         for ev in self.monitor.recent_events():
             record = {
@@ -264,8 +277,19 @@ class WebServer:
                 )
             }
             record["thumbnail"] = base64.b64encode(ev.thumbnail_jpeg).decode() if ev.thumbnail_jpeg else ""
+            record["clip"] = clips.existing_link(ev) if clips is not None else ""
             out.append(record)
         return web.json_response(out)
+
+    async def clip(self, request) -> web.Response | web.FileResponse:
+        """A clip of the ``--clips`` folder: only a plain file in it (its name passed the boundary)."""
+        clips = getattr(self.monitor, "clips", None)
+        name = request.match_info["clip"]
+        path = clips.file(name) if clips is not None else None
+        if path is None:
+            count_rejected(self.counters, "no_clip")
+            raise web.HTTPNotFound(text="no such clip\n")
+        return web.FileResponse(path, headers={"Content-Type": ClipLinks.content_type(name)})
 
     async def frame(self, request) -> web.Response:
         jpeg = self.monitor.latest_jpeg(request.match_info["camera"])

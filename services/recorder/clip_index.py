@@ -22,8 +22,8 @@ from pathlib import Path
 
 INDEX = "clips.jsonl"
 FORMATS = ("mcap", "mp4")
-CLIP_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,250}\.(mcap|mp4)$")
-"""What a clip's file name may be: the only names the monitor serves."""
+CLIP_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,250}\.(mcap|mp4)")
+"""What a clip's file name may be, whole (``fullmatch``): the only names the monitor serves."""
 
 
 def _part(text: str) -> str:
