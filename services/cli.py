@@ -8,11 +8,13 @@ from __future__ import annotations
 
 import difflib
 import importlib
+import json
+import os
 import sys
 
 from shared import registry
 from shared.service import setup_logging
-from shared.settings import UsageError, new_parser
+from shared.settings import HANDED_ENV, UsageError, new_parser
 
 Command = registry.Entry
 COMMANDS: dict[str, Command] = dict(registry.BY_NAME)
@@ -25,6 +27,18 @@ def _top_parser():
     for name, command in COMMANDS.items():
         sub.add_parser(name, help=command.help, add_help=False)
     return parser
+
+
+def handed_log_level() -> str | None:
+    """The log level in the settings ``up`` handed this child (its flags are not given)."""
+    raw = os.environ.get(HANDED_ENV)
+    if not raw:
+        return None
+    try:
+        level = json.loads(raw).get("settings", {}).get("log_level")
+    except (ValueError, AttributeError):
+        return None  # load() reports a malformed object in one line
+    return level if isinstance(level, str) else None
 
 
 def _unknown_command(name: str) -> str:
@@ -52,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
         parser = new_parser(prog, command.help)
         getattr(module, command.add_arguments)(parser)
         args = parser.parse_args(rest)
-        setup_logging(getattr(args, "log_level", None) or "info")
+        setup_logging(getattr(args, "log_level", None) or handed_log_level() or "info")
         return int(getattr(module, command.run)(args) or 0)
     except UsageError as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)

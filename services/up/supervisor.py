@@ -43,7 +43,8 @@ FINAL_EXIT_CODES = {2: "a usage error", 3: "it gave up"}
 class Child:
     name: str
     argv: list[str]
-    """``python -m services <service> FLAGS...``: its settings as flags (see ``settings``)."""
+    """``python -m services <service> FLAGS...``: its settings as flags, which pre-flight turns
+    into ``settings``."""
     restart: bool = True
     """False for children whose clean exit ends the run (a finite camera)."""
     env: dict[str, str] = field(default_factory=dict)
@@ -68,8 +69,10 @@ class Child:
 
     @property
     def command(self) -> list[str]:
-        """What is started: the flags are left out once they are in ``settings``."""
-        return self.argv[:4] if self.settings else self.argv
+        """What is started. Its flags stay on the command line, for ``ps`` and for whoever reads
+        a child's instance or endpoints there (bench/common.py, bench/pipeline.py, the fault
+        tests), but a child given ``settings`` takes those and parses no flag into them."""
+        return self.argv
 
     @property
     def environment(self) -> dict[str, str]:

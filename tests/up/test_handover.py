@@ -51,7 +51,7 @@ def test_every_child_of_plan_gets_its_own_checked_settings(shared_data):
     assert [c.name for c in children] == ["cam0", "detector-0", "detector-1", "tracker", "monitor"]
     for child in children:
         service = child.argv[3]
-        assert child.command == child.argv[:4] and child.environment[HANDED_ENV] == child.settings
+        assert child.environment[HANDED_ENV] == child.settings
         settings = load(registry.settings_class(service), service, env={HANDED_ENV: child.settings})
         assert settings.instance == child.name and settings.listen == [f"tcp/127.0.0.1:{ports[child.name]}"]
         assert sorted(settings.connect) == sorted(f"tcp/127.0.0.1:{p}" for n, p in ports.items() if n != child.name)
