@@ -119,8 +119,8 @@ class CameraSettings(CommonSettings, kw_only=True, forbid_unknown_fields=True):
     extrinsics: Annotated[
         str,
         Meta(
-            description="the optical frame's pose in --base-frame, 'x y z qx qy qz qw' or"
-            " 'x y z roll pitch yaw' (as tf2 static_transform_publisher)"
+            description="the optical frame's pose in --base-frame, 'x y z qx qy qz qw' or 'x y z yaw pitch roll'"
+            " (radians), in tf2 static_transform_publisher's positional order"
         ),
     ] = ""
     base_frame: Annotated[str, Meta(description="the frame --extrinsics map into")] = "base_link"

@@ -250,7 +250,7 @@ def default_scene(width: int = 640, height: int = 480) -> Scene:
 
 def load_scene(path: Path) -> Scene:
     """A scene from JSON: ``camera`` (CameraInfo-like table with width and height),
-    ``extrinsics`` ("x y z qx qy qz qw" or "x y z roll pitch yaw"), ``base_frame``,
+    ``extrinsics`` ("x y z qx qy qz qw" or "x y z yaw pitch roll", tf2's order), ``base_frame``,
     ``optical_frame``, ``figures`` (``image`` path, optional ``crop`` [x1, y1, x2, y2],
     ``position``, ``height_m``, ``swing``, ``period_s``), and ``noise``, ``holes``, ``seed``."""
     try:
