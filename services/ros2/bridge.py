@@ -8,13 +8,16 @@ camera (all, or those named) it publishes ``/<cam>/detections`` and ``/<cam>/tra
 frames are not even subscribed to while nobody watches an image topic. When depth appears (the
 camera's first ``vm/<cam>/camera_info``) it advertises ``/<cam>/detections_3d``, ``/<cam>/tracks_3d``
 (vision_msgs/Detection3DArray), ``/<cam>/camera_info`` and the cameras' static transforms on
-``/tf_static`` (services/ros2/spatial.py); a camera without depth has none of them. Frame ids
+``/tf_static`` (services/ros2/spatial.py); a camera without depth has none of them. A camera's
+first zone event (``vm/<cam>/zones``) advertises ``/<cam>/zone_events`` (std_msgs/String, the event
+as JSON). Frame ids
 follow services/ros2/frames.py, as recordings do. See docs/ros2.md.
 """
 
 from __future__ import annotations
 
 import contextlib
+import json
 import queue
 import threading
 import time
@@ -108,6 +111,10 @@ class Ros2Settings(CommonSettings, kw_only=True, forbid_unknown_fields=True):
     results_depth: Annotated[
         int, Meta(description="detections, tracks and annotations keep-last depth", ge=1, le=1000)
     ] = 10
+    zone_events: Annotated[
+        bool,
+        Meta(description="offer /<cam>/zone_events (std_msgs/String, each zone event as JSON) once one arrives"),
+    ] = True
 
 
 @dataclass
@@ -123,6 +130,12 @@ class CameraTopics:
     camera_info: RosPublisher | None = None
     tracks_seen: float = -1e9
     frames_sub: zenoh.Subscriber | None = None
+    zone_events: RosPublisher | None = None
+
+
+def zone_event_json(event: m.ZoneEvent) -> dict:
+    """What ``/<cam>/zone_events`` carries: the ZoneEvent's fields as on ``vm/<cam>/zones``."""
+    return m.to_builtins(event)
 
 
 class Bridge:
@@ -165,6 +178,8 @@ class Bridge:
         ]
         if self.spatial is not None:
             self._subs.append(session.declare_subscriber(keys.camera_info("*"), self._on_result))
+        if s.zone_events:
+            self._subs.append(session.declare_subscriber(keys.zones("*"), self._on_result))
         for cam in s.cameras:
             self._camera(cam)
         if s.scheme == "rmw_zenoh":
@@ -259,7 +274,12 @@ class Bridge:
 
     # -- workers -----------------------------------------------------------------------------------
     def _results_loop(self) -> None:
-        distro = self.s.distro
+        handlers = {
+            "camera_info": self._on_camera_info,
+            "tracks": self._on_tracks,
+            "detections": self._on_detections,
+            "zones": self._on_zone_event,
+        }
         while not self.svc.stop_event.is_set():
             try:
                 sample = self.work.get(timeout=0.2)
@@ -270,36 +290,54 @@ class Bridge:
             except ValueError:
                 continue
             topics = self._camera(cam)
-            if topics is None:
-                continue
-            if stream == "camera_info":
-                info = self.svc.decode(sample, m.CameraInfo)
-                if info is not None and self.spatial is not None:
-                    self._spatial_topics(cam, topics)
-                    self.spatial.on_info(info, topics.camera_info, topics.frame_id)
-                continue
-            if stream == "tracks":
-                tracks = self.svc.decode(sample, m.Tracks)
-                if tracks is None:
-                    continue
-                topics.tracks_seen = time.monotonic()
-                self._send(topics.tracks, rosmsg.tracks_msg(tracks, topics.frame_id, distro=distro), "tracks_sent")
-                if self.spatial is not None:
-                    self.spatial.send_3d(tracks, topics.tracks_3d, topics.frame_id)
-                if topics.annotations is not None and topics.annotations.matched():
-                    self._send(topics.annotations, rosmsg.annotations_msg(tracks, distro=distro), "annotations_sent")
-                continue
-            dets = self.svc.decode(sample, m.Detections)
-            if dets is None:
-                continue
-            self._send(
-                topics.detections, rosmsg.detections_msg(dets, topics.frame_id, distro=distro), "detections_sent"
-            )
-            if self.spatial is not None:
-                self.spatial.send_3d(dets, topics.detections_3d, topics.frame_id)
-            stale = time.monotonic() - topics.tracks_seen > TRACKS_FRESH_S
-            if stale and topics.annotations is not None and topics.annotations.matched():
-                self._send(topics.annotations, rosmsg.annotations_msg(dets, distro=distro), "annotations_sent")
+            handler = handlers.get(stream)
+            if topics is not None and handler is not None:
+                handler(sample, cam, topics)
+
+    def _on_camera_info(self, sample: zenoh.Sample, cam: str, topics: CameraTopics) -> None:
+        info = self.svc.decode(sample, m.CameraInfo)
+        if info is not None and self.spatial is not None:
+            self._spatial_topics(cam, topics)
+            self.spatial.on_info(info, topics.camera_info, topics.frame_id)
+
+    def _on_tracks(self, sample: zenoh.Sample, _cam: str, topics: CameraTopics) -> None:
+        distro = self.s.distro
+        tracks = self.svc.decode(sample, m.Tracks)
+        if tracks is None:
+            return
+        topics.tracks_seen = time.monotonic()
+        self._send(topics.tracks, rosmsg.tracks_msg(tracks, topics.frame_id, distro=distro), "tracks_sent")
+        if self.spatial is not None:
+            self.spatial.send_3d(tracks, topics.tracks_3d, topics.frame_id)
+        if topics.annotations is not None and topics.annotations.matched():
+            self._send(topics.annotations, rosmsg.annotations_msg(tracks, distro=distro), "annotations_sent")
+
+    def _on_detections(self, sample: zenoh.Sample, _cam: str, topics: CameraTopics) -> None:
+        distro = self.s.distro
+        dets = self.svc.decode(sample, m.Detections)
+        if dets is None:
+            return
+        self._send(topics.detections, rosmsg.detections_msg(dets, topics.frame_id, distro=distro), "detections_sent")
+        if self.spatial is not None:
+            self.spatial.send_3d(dets, topics.detections_3d, topics.frame_id)
+        stale = time.monotonic() - topics.tracks_seen > TRACKS_FRESH_S
+        if stale and topics.annotations is not None and topics.annotations.matched():
+            self._send(topics.annotations, rosmsg.annotations_msg(dets, distro=distro), "annotations_sent")
+
+    def _on_zone_event(self, sample: zenoh.Sample, cam: str, topics: CameraTopics) -> None:
+        """A zone event as JSON on ``/<cam>/zone_events`` (std_msgs/String), advertised on the
+        camera's first one: no standard ROS message carries a zone, a kind and a direction, and a
+        String needs no package of ours on the robot (docs/ros2.md)."""
+        event = self.svc.decode(sample, m.ZoneEvent)
+        if event is None:
+            return
+        if topics.zone_events is None:
+            topic = self.node.topic(f"{wire.ros_name(cam)}/zone_events", self.remap)
+            with self.cams_lock:
+                topics.zone_events = self.node.publisher(topic, rosmsg.STRING, self.results_qos)
+            self.svc.log.info("%s: zone events: advertising %s", cam, topic)
+        text = json.dumps(zone_event_json(event), separators=(",", ":"))
+        self._send(topics.zone_events, rosmsg.string_msg(text, distro=self.s.distro), "zone_events_sent")
 
     def _watch_frames(self) -> None:
         """Subscribe to a camera's frames only while one of its image topics has a subscriber."""
