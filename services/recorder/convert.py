@@ -98,6 +98,11 @@ def _event_schema() -> dict:
     return {**event, "$defs": schema["$defs"]}
 
 
+def _zone_event_schema() -> dict:
+    schema = msgspec.json.schema(m.ZoneEvent)
+    return {**schema["$defs"]["ZoneEvent"], "title": "visionmesh.ZoneEvent", "$defs": schema["$defs"]}
+
+
 JSON_SCHEMAS = {
     "stats": {
         "title": "visionmesh.Stats",
@@ -109,6 +114,7 @@ JSON_SCHEMAS = {
         },
     },
     "events": _event_schema(),
+    "zone_events": _zone_event_schema(),
 }
 """What the JSON channels hold (live only: ``json_channels=True``)."""
 
@@ -170,6 +176,7 @@ class Mirror:
             m.Tracks: self._on_results,
             m.Status: self._on_status,
             m.TrackEvent: self._on_event,
+            m.ZoneEvent: self._on_zone_event,
         }
 
     # -- channels ----------------------------------------------------------------------------
@@ -319,6 +326,15 @@ class Mirror:
             self._log_json(topic, "events", event_json(event), recv_ns)
         else:
             text = json.dumps(event_json(event), separators=(",", ":"))
+            self._log_ros(topic, rosmsg.string_msg(text, distro=self.distro), QOS_RESULTS, recv_ns)
+
+    def _on_zone_event(self, event: m.ZoneEvent, recv_ns: int) -> None:
+        """A zone event as the ROS 2 bridge sends it: ``/<cam>/zone_events``, its fields as JSON."""
+        topic = f"/{event.camera_id}/zone_events"
+        if self.json_channels:
+            self._log_json(topic, "zone_events", m.to_builtins(event), recv_ns)
+        else:
+            text = json.dumps(m.to_builtins(event), separators=(",", ":"))
             self._log_ros(topic, rosmsg.string_msg(text, distro=self.distro), QOS_RESULTS, recv_ns)
 
     def _depth_image(self, depth: m.DepthFrame):

@@ -84,6 +84,19 @@ def test_a_recorder_writes_a_clip_per_track_and_zone_event(mesh, tmp_path):
         assert len(expected) >= 40  # 20 fps: at least 2.5 s of frames
         assert clip_frame_stamps(clips / record["file"]) == expected, kind
         assert record["frames"] == len(expected) and record["bytes"] == (clips / record["file"]).stat().st_size
+    (zone_json,) = clip_strings(clips / records["zone"]["file"], "/cam0/zone_events")
+    assert json.loads(zone_json) == m.to_builtins(zone)  # the event itself, as the ROS 2 bridge sends it
+    assert [json.loads(e)["kind"] for e in clip_strings(clips / records["track"]["file"], "/cam0/events")] == [
+        "new",
+        "end",
+    ]
+
+
+def clip_strings(path: Path, topic: str) -> list[str]:
+    """The std_msgs/String messages of ``topic`` in a clip."""
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        return [ros.data for _, _, _, ros in reader.iter_decoded_messages(topics=[topic])]
 
 
 def _frame(seq: int, stamp_ns: int) -> tuple[str, str, bytes, int]:
