@@ -56,7 +56,7 @@ source = "videos/side.mp4"
   `log_level` reach all of them, `resize` only the cameras. A top-level key that no service has
   is an error.
 - **A table** (`[up]`, `[camera]`, `[detector]`, `[tracker]`, `[monitor]`, `[motion]`, `[ros2]`,
-  `[foxglove]`, `[record]`, `[play]`, `[router]`, `[tools]`) holds the settings of that one
+  `[foxglove]`, `[record]`, `[play]`, `[mqtt]`, `[router]`, `[tools]`) holds the settings of that one
   command and overrides the top level for it. A key that command does not have is an error.
 - **`[[cameras]]`** entries are camera tables: `up` starts one camera per entry (its id from
   `camera_id`, else `cam<i>`; its source from `source`, else the demo video), each reading

@@ -15,6 +15,12 @@ from shared import registry
 ROOT = Path(__file__).resolve().parents[2]
 
 
+def test_every_name_once():
+    assert len(registry.BY_NAME) == len(registry.ENTRIES)
+    compose = [name for e in registry.ENTRIES for name in e.compose]
+    assert len(set(compose)) == len(compose)
+
+
 def test_every_entry_names_a_module_its_functions_and_its_settings():
     for e in registry.ENTRIES:
         assert importlib.util.find_spec(e.module) is not None, e.name
