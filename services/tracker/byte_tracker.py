@@ -11,7 +11,8 @@ two goes (ByteTrack's remove_duplicate_stracks). What differs, and why:
   the lost buffer, persistence, coasting. Prediction uses the measured ``dt`` between
   updates (``stamp_ns``), so irregular and lower rates (live mode drops frames, a stride)
   see the same model.
-* **Counting by persistence.** ByteTrack starts a track only from a detection >=
+* **Counting by persistence** (``persistence``; off by default since #28: no help on the
+  held-out conditions). ByteTrack starts a track only from a detection >=
   ``new_track``, then confirms it on a second high-score hit. That rule stays, and beside
   it any unmatched detection >= ``persist_score`` starts a tentative track that is
   confirmed once seen for ``persist_s`` in at least ``persist_ratio`` of the updates since
@@ -24,17 +25,18 @@ two goes (ByteTrack's remove_duplicate_stracks). What differs, and why:
   ``clear_score``) in ``clear_hits`` frames of a short clip is one person: a tentative track
   with a clear sighting waits through gaps of up to ``clear_gap_s`` and is confirmed at its
   ``clear_hits``-th; a box seen once, or twice far apart, is no one (a missed tentative
-  track's ByteTrack count restarts). The persistence rule above still covers the faint
-  steady person (0.45-0.5), which this one does not.
-* **Rates.** New tracks (velocity unknown) match with an uncertainty-buffered IoU, so a
-  fast object is picked up at 5 fps too.
+  track's ByteTrack count restarts). The persistence rule above, when on, also covers the
+  faint steady person (0.45-0.5), which this one does not.
+* **Rates.** New tracks (velocity unknown) may match with an uncertainty-buffered IoU
+  (``gate_sigma``; off by default since #28: no help on held-out conditions); a tentative
+  track waiting through a gap after a clear sighting always does (``clear_gate_sigma``).
 * **State (cx, cy, w, h) + velocities**, as BoT-SORT; size velocities are kept while lost.
 * **Camera motion from detections.** No frames reach this core; the median stage-1
   innovation of tracked tracks is taken as the global image shift and applied to the
   unmatched tracks before a second stage-1 pass; a shift past ``pan_shift`` of a box is a
   pan and moves the matched tracks too, so no velocity learns the camera's motion
-  (``ego_motion_min``; 0 disables). On by default: on MOT17-02/04/05 + TUD it adds 0.3-0.9
-  IDF1 and 0.1-0.5 HOTA at every stride (bench/README.md).
+  (``ego_motion_min``; 0 disables). Off by default since #28: no help on the held-out
+  conditions (docs/tracker.md); it does carry tracks through a sudden pan.
 * **Coasting under occlusion.** A confirmed track missed for at most ``coast_s`` is still
   reported (state "lost", predicted box) while a tracked box covers ``coast_ioa`` of it.
 * **Plain numpy, nothing to compile.** Tracks are rows of two arrays, candidate matches a
@@ -164,7 +166,7 @@ class ByteTracker:
         prev = stamp_ns if self._stamp is None else self._stamp
         self._stamp = stamp_ns if self._stamp is None else max(self._stamp, stamp_ns)
         self._updates += 1
-        frame = bu.Frame(boxes, scores, class_ids, self.config.track_high)
+        frame = bu.Frame(boxes, scores, class_ids, self.config.track_high, prev)
         self._F, self._Z, self._next_id, confirmed, removed, f, i, box, shed = bu.step(
             self._F, self._Z, frame, stamp_ns, prev, self._updates, self._next_id, self._p, self._gated, self._rank
         )

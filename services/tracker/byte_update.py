@@ -103,8 +103,10 @@ def track_boxes(F: np.ndarray) -> np.ndarray:
 class Frame:
     """One frame's detections, and which of them the association has taken so far."""
 
-    def __init__(self, boxes: np.ndarray, scores: np.ndarray, class_ids: np.ndarray, high: float) -> None:
-        self.boxes, self.scores, self.class_ids = boxes, scores, class_ids
+    def __init__(
+        self, boxes: np.ndarray, scores: np.ndarray, class_ids: np.ndarray, high: float, prev: int = 0
+    ) -> None:
+        self.boxes, self.scores, self.class_ids, self.prev = boxes, scores, class_ids, prev
         self.size = boxes[:, 2:] - boxes[:, :2]
         self.area = self.size[:, 0] * self.size[:, 1]
         self.high_at = high
@@ -114,7 +116,7 @@ class Frame:
 
     def keeping(self, keep: np.ndarray) -> Frame:
         """This frame with only the detections ``keep`` (in their order), the rest shed."""
-        out = Frame(self.boxes[keep], self.scores[keep], self.class_ids[keep], self.high_at)
+        out = Frame(self.boxes[keep], self.scores[keep], self.class_ids[keep], self.high_at, self.prev)
         out.shed = self.shed + len(self.scores) - len(out.scores)
         return out
 
@@ -149,7 +151,7 @@ class Association:
         self.state = state = Z[:, STATE].tolist()
         self.confirmed = [x != TENTATIVE for x in state]
         self.matched = [False] * len(F)
-        self.pad = _pads(F, Z, p)
+        self.pad = _pads(F, Z, p, frame.prev)
         self.pairs = self.candidates(track_boxes(F), None, Z[:, CLS]) if len(frame.free) else []
         self.rows: list[int] = []
         self.cols: list[int] = []
@@ -204,16 +206,21 @@ class Association:
         return any(free[q[1]] and not matched[q[0]] for q in self.pairs)
 
 
-def _pads(F: np.ndarray, Z: np.ndarray, p: Params) -> np.ndarray | None:
+def _pads(F: np.ndarray, Z: np.ndarray, p: Params, prev: int) -> np.ndarray | None:
     """Tentative tracks' boxes are grown by ``gate_sigma`` position stds beyond a
-    measurement's (their velocity is unknown); None when no row is grown."""
-    other = Z[:, STATE] != TENTATIVE
-    if p.c.gate_sigma <= 0 or np.count_nonzero(other) == len(other):
+    measurement's (their velocity is unknown), and those waiting through a gap after a clear
+    sighting by ``clear_gate_sigma``; None when no row is grown."""
+    tentative = Z[:, STATE] == TENTATIVE
+    if not np.count_nonzero(tentative):
+        return None
+    sigma = np.where(tentative, p.c.gate_sigma, 0.0)
+    if p.c.clear_hits and p.c.clear_gate_sigma > 0:
+        waiting = tentative & (Z[:, CLEAR] > 0) & (Z[:, LAST] < prev)
+        sigma[waiting] = np.maximum(sigma[waiting], p.c.clear_gate_sigma)
+    if not np.count_nonzero(sigma):
         return None
     meas = np.square(p.noise[kalman.MEAS] * F[:, 2:4])
-    pad = p.c.gate_sigma * np.sqrt(np.maximum(F[:, P0 : P0 + 2] - meas, 0.0))
-    pad[other] = 0.0
-    return pad
+    return sigma[:, None] * np.sqrt(np.maximum(F[:, P0 : P0 + 2] - meas, 0.0))
 
 
 class Sweep:
@@ -282,7 +289,7 @@ def shed(F: np.ndarray, Z: np.ndarray, frame: Frame, p: Params, gated: bool) -> 
     either, the lowest-score detections sit this frame out, so no message costs more."""
     if len(F) * len(frame.scores) <= PAIR_LIMIT:
         return frame
-    boxes, pad, cls = track_boxes(F), _pads(F, Z, p), Z[:, CLS]
+    boxes, pad, cls = track_boxes(F), _pads(F, Z, p, frame.prev), Z[:, CLS]
     sweep = Sweep(frame, gated)
     per = sweep.per_detection(boxes, pad, cls)
     if per.sum() > MAX_SWEEP:

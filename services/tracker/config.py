@@ -24,20 +24,23 @@ class TrackerConfig:
     clear_classes: tuple[int, ...] = (0,)  # ... (people: COCO's person, MOT's pedestrian)
     clear_hits: int = 3  # ... this many of them confirm a tentative track; 0 disables
     clear_gap_s: float = 0.5  # ... and one seen clearly is kept through a gap this long
+    clear_gate_sigma: float = 1.0  # ... and matched after it with boxes grown this many stds
     match_iou: float = 0.2  # stage 1 min similarity (IoU, x score when fuse_score)
     low_match_iou: float = 0.5  # stage 2 (low-score detections) min IoU
     tentative_match_iou: float = 0.3  # stage 3 (unconfirmed tracks) min similarity
     relabel_iou: float = 0.8  # cross-class match for label flicker; > 1 disables
     duplicate_iou: float = 0.85  # a lost and a tracked track this close: one goes; > 1 keeps both
     fuse_score: bool = True  # high-stage similarity = IoU * detection score
-    gate_sigma: float = 1.0  # new tracks' IoU grows boxes by this many position stds; 0: plain
+    gate_sigma: float = 0.0  # new tracks' IoU grows boxes by this many position stds; 0: plain
+    #                          (1.0 in 9fc6f89: no help on held-out, docs/tracker.md)
     low_rescues_lost: bool = True  # low-score boxes also revive lost tracks that never scored high
     min_hits: int = 2  # hits before a track is confirmed
     lost_buffer_s: float = 1.0  # a lost track is kept this long (ByteTrack: 30 f @ 30 fps;
     #                             1.5 in 3058a72, back to 7e9ee9e's: docs/tracker.md)
     coast_s: float = 0.2  # an occluded confirmed track is reported this long
     coast_ioa: float = 0.5  # ... if a tracked box covers this much of it; 0: any miss
-    ego_motion_min: int = 3  # matches needed to estimate the image shift; 0 disables
+    ego_motion_min: int = 0  # matches needed to estimate the image shift; 0 disables (3 before
+    #                          #28: no help on held-out with these noise settings, docs/tracker.md)
     pan_shift: float = 0.1  # an image shift past this share of a box is a pan
     output_box: str = "filtered"  # "filtered" (Kalman posterior) or "detection"
     meas_std: float = kalman.NoiseModel.meas_std

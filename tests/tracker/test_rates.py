@@ -87,8 +87,10 @@ def panning_scene(fps: float = 30.0, seconds: float = 6.0):
 
 
 def test_ego_motion_compensation_keeps_ids_through_a_sudden_pan():
+    """Off by default since #28 (no help on the held-out conditions, docs/tracker.md); on, it
+    carries the tracks through a sudden pan."""
     frames = panning_scene()
-    n_ids = len({i for o in feed(ByteTracker(), frames) for i in o.track_id.tolist()})
+    n_ids = len({i for o in feed(ByteTracker(TrackerConfig(ego_motion_min=3)), frames) for i in o.track_id.tolist()})
     assert n_ids == 8
     # without it, the far (small) people are lost when the pan starts or turns and re-born
     off = feed(ByteTracker(TrackerConfig(ego_motion_min=0)), frames)
