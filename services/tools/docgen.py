@@ -84,6 +84,24 @@ source = "videos/side.mp4"
 """
 
 
+SUPERVISION_MD = """## How `up` supervises and stops its children
+
+- `up` runs its pre-flight checks in a child process and keeps none of what they load (the
+  model, OpenCV): it holds about 40 MB while the pipeline runs.
+- A child that crashes restarts with backoff. `up` gives up on it (and exits 1) after 5 restarts
+  within 60 s, or after 5 failed starts in a row however far apart: a start has failed unless
+  the child was up (its Status past `starting`) for 30 s.
+- Ctrl-C or SIGTERM stops every child within 5 s: SIGTERM to the cameras and detectors, then the
+  tracker, then the rest, and SIGKILL for whatever is still running after 3.5 s. A second
+  signal kills every child at once. A signal during the pre-flight checks ends them there.
+- Each child gets its settings as one JSON object in `VISIONMESH_SETTINGS_OBJECT`, made by the
+  pre-flight checks; its command line shows the same settings as flags, for `ps`.
+- On a terminal the status is a block at the bottom, one line per camera, redrawn in place, with
+  the children's log lines above it; a service still starting shows as `starting: <what it
+  does>` there, in `visionmesh list` and in `visionmesh health` (exit 1: not healthy yet).
+"""
+
+
 def configuration_md() -> str:
     common = {row[0] for row in reference(CommonSettings)}
     out = [
@@ -96,6 +114,7 @@ def configuration_md() -> str:
         "environment.",
         "",
         SETTINGS_FILE_MD,
+        SUPERVISION_MD,
     ]
     for title, cls, skip_common in _settings_classes():
         out += [f"## {title}", "", "| flag | environment | default | meaning |", "|---|---|---|---|"]
