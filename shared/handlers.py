@@ -161,15 +161,18 @@ class ReplicaSet:
     A replica counts once its liveliness token exists *and* it sends heartbeats. A token alone,
     spoofed or from a replica that died without its token going, would take a share of the
     frames that nobody detects; after ``ttl_s`` without a heartbeat it is left out and counted.
+
+    ``me``: the replica keeping this set (always a member), or "" for an observer that is none:
+    the camera, which applies the same rule to send each live frame to its owner alone.
     """
 
-    def __init__(self, me: str, ttl_s: float = 3.0):
+    def __init__(self, me: str = "", ttl_s: float = 3.0):
         self.me = me
         self.ttl_s = ttl_s
         self._tokens: dict[str, float] = {}
         self._beats: dict[str, float] = {}
         self._lock = threading.Lock()
-        self._cache: tuple[float, list[str]] = (-1e9, [me])
+        self._cache: tuple[float, list[str]] = (-1e9, [me] if me else [])
 
     def on_token(self, instance: str, alive: bool, now: float) -> None:
         with self._lock:
@@ -188,19 +191,23 @@ class ReplicaSet:
                 self._beats[instance] = now
 
     def members(self, now: float) -> list[str]:
-        """The replicas sharing the stream now, in rank order (always including this one)."""
+        """The replicas sharing the stream now, in rank order (always including this one, if any)."""
         at, members = self._cache
         if now - at < 0.2:  # a frame's worth of staleness is harmless; a sort per frame is not
             return members
         with self._lock:
             others = [i for i in self._tokens if i != self.me and now - self._beats.get(i, -1e9) <= self.ttl_s]
-        members = sorted([self.me, *others])
+        members = sorted([self.me, *others] if self.me else others)
         self._cache = (now, members)
         return members
 
-    def owns(self, seq: int, now: float) -> bool:
+    def owner(self, seq: int, now: float) -> str | None:
+        """The replica whose share ``seq`` is (None while there is none)."""
         members = self.members(now)
-        return members[seq % len(members)] == self.me
+        return members[seq % len(members)] if members else None
+
+    def owns(self, seq: int, now: float) -> bool:
+        return self.owner(seq, now) == self.me
 
     def silent(self, now: float) -> int:
         """Tokens without heartbeats for longer than ``ttl_s``: left out of the split."""

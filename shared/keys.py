@@ -4,7 +4,8 @@ Layout (prefix ``vm`` by default, so two deployments can share a router)::
 
     <prefix>/<camera>/frame | detections | tracks | events | credit | ack | header
     <prefix>/<camera>/depth | camera_info  depth aligned to the frames, intrinsics and extrinsics
-    <prefix>/<camera>/frame/<consumer>    lossless: the frames assigned to one consumer
+    <prefix>/<camera>/frame/<consumer>    the frames assigned to one consumer: lossless, and live
+                                          with two or more detector replicas (each its own seqs)
     <prefix>/<camera>/snapshot            camera's queryable: a recent frame, or a crop of it
     <prefix>/<camera>/motion | filtered   motion stage: Motion per frame; mono8 Frames of --filters
     <prefix>/<camera>/zones               tracker: ZoneEvents (enter, exit, loiter, cross)
@@ -118,8 +119,19 @@ class Keys:
         return self.stream(camera, "header")
 
     def assigned_frame(self, camera: str = "*", consumer: str = "*") -> str:
-        """Lossless: the frames one consumer was assigned; no one else receives their bytes."""
+        """The frames one consumer was assigned (lossless, or a live replica's seqs); no one else
+        receives their bytes."""
         return f"{self.frame(camera)}/{consumer}"
+
+    def parse_frame(self, key: str) -> tuple[str, str]:
+        """``(camera, consumer)`` of a frame key: ``consumer`` is "" on ``<prefix>/<camera>/frame``,
+        the assignee's name on ``<prefix>/<camera>/frame/<consumer>``; ValueError for anything else."""
+        parts = str(key).split("/")
+        base = self.prefix.split("/")
+        rest = parts[len(base) :]
+        if parts[: len(base)] != base or len(rest) not in (2, 3) or rest[1] != "frame" or "" in rest:
+            raise ValueError(f"not a visionmesh frame key: {key}")
+        return rest[0], rest[2] if len(rest) == 3 else ""
 
     def snapshot(self, camera: str = "*") -> str:
         return f"{self.prefix}/{camera}/snapshot"

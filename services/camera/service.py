@@ -14,6 +14,7 @@ import numpy as np
 import zenoh
 from msgspec import Meta
 
+from services.camera.live_replicas import LiveRouter, open_live_router
 from services.camera.lossless import EXIT_NO_CONSUMER, LosslessSender, ResumeState
 from services.camera.rgbd_publish import RGBDPublisher, parse_camera_info, parse_extrinsics
 from services.camera.snapshots import Snapshots
@@ -232,6 +233,10 @@ class Camera:
             self.svc.log.info("resuming run %s at frame %d", self.stream, self.seq)
         self.sender = LosslessSender(self, session, self.resume) if self.lossless else None
         self.pub = None if self.lossless else self.svc.publisher(k.frame(s.camera_id), m.Frame)
+        self.router: LiveRouter | None = None
+        """Live flow: each frame on its detector replica's key (services/camera/live_replicas.py)."""
+        if self.pub is not None:
+            self.router = open_live_router(session, self.svc, s.camera_id, self.pub)
         self.snapshots = Snapshots(
             session, k.snapshot(s.camera_id), self.svc, self.sender.held_frame if self.sender else None
         )
@@ -321,11 +326,14 @@ class Camera:
         self.rgbd.on_frame(frame)  # its depth and camera_info first (services/camera/rgbd_publish.py)
         return frame
 
-    def publish(self, frame: m.Frame, pub) -> None:
+    def publish(self, frame: m.Frame, *pubs) -> None:
+        """``frame`` on each of ``pubs`` (encoded once), its header on ``<camera>/header``."""
         frame.publish_ns = time.time_ns()
         header = m.encode_header(m.FrameHeader(frame.seq, frame.stamp_ns, frame.assignee, frame.stream, frame.read_ns))
         with self.svc.guard("publish"):
-            pub.put(m.encode(frame), attachment=header)
+            payload = m.encode(frame)
+            for pub in pubs:
+                pub.put(payload, attachment=header)
             self.header_pub.put(header)
             self.svc.counters["frames_published"] += 1
         self.snapshots.add(frame)
@@ -367,7 +375,8 @@ class Camera:
                 # Behind by more than a frame (slow read): restart the schedule, don't burst.
                 now = time.monotonic()
                 next_t = next_t + period if now - next_t < period else now + period
-            self.publish(self.make_frame(img), self.pub)
+            frame = self.make_frame(img)
+            self.publish(frame, *(self.router.targets(frame.seq) if self.router else [self.pub]))
             fps_now = rate.tick()
             if fps_now is not None:
                 self.svc.gauges["fps"] = fps_now
@@ -394,6 +403,8 @@ class Camera:
     def close(self) -> None:
         if self.sender is not None:
             self.sender.close()
+        if self.router is not None:
+            self.router.close()
         self.snapshots.close()
         self.svc.close()
         self.source.close()

@@ -24,7 +24,7 @@ from services.detector.lossless_credits import Credits, LosslessIntake, open_cre
 from services.detector.model import Detector, ModelError, load_model
 from services.detector.motion_gate import GateBook, GateConfig
 from services.detector.publish import DetectionPublisher, PostOptions, open_detections_publisher
-from services.detector.replicas import LiveIntake, ReplicaSplit
+from services.detector.replicas import LiveIntake, ReplicaSplit, SharedFrameKey
 from services.detector.workers import WorkerPool
 from shared import assets
 from shared.credits import DEFAULT_WINDOW
@@ -151,7 +151,8 @@ class DetectorService:
     * the ``DetectionPublisher`` (publish.py), with the ``DepthLocalizer`` (localize.py).
 
     A live frame's path enters each part once (traced in tests/detector/test_det_path.py):
-    replicas.py (the subscription's callback ``LiveIntake.offer``: ours? then the newest-wins
+    replicas.py (the subscription's callback ``LiveIntake.offer``: on our own key, or while we
+    are the only replica on the shared key (``SharedFrameKey``): ours? then the newest-wins
     slot, until a worker's ``take``: still ours?) -> gating.py (skip?) -> workers.py (prepare and
     infer) -> publish.py (post-process, put) -> localize.py (3D). The model (model.py,
     letterbox.py, decode.py) and the gate's rules (motion_gate.py) are pure cores the parts call.
@@ -202,6 +203,7 @@ class DetectorService:
             lossless=self.lossless,
             done=self.credits.done if self.lossless else None,
         )
+        self.shared_key: SharedFrameKey | None = None
         self._subs = self._subscribe(session)
 
     def _subscribe(self, session: zenoh.Session) -> list:
@@ -211,8 +213,11 @@ class DetectorService:
                 session.declare_subscriber(k.assigned_frame("*", self.svc.instance), self.intake.offer),
                 liveliness.declare_subscriber(k.liveliness("camera", "*"), self.credits.on_camera, history=True),
             ]
-        else:
-            subs = [session.declare_subscriber(k.frame("*"), self.intake.offer)]
+        else:  # our own key, where the camera sends our share, and the shared key while alone
+            subs = [session.declare_subscriber(k.assigned_frame("*", self.svc.instance), self.intake.offer)]
+            self.shared_key = SharedFrameKey(
+                self.split, lambda: session.declare_subscriber(k.frame("*"), self.intake.offer)
+            )
         if self.gate is not None:
             subs += [
                 session.declare_subscriber(k.motion("*"), self.gate.on_motion),
@@ -238,6 +243,8 @@ class DetectorService:
         while not self.svc.stop_event.wait(self.s.credit_interval_s if self.lossless else 0.25):
             if self.lossless:
                 self.credits.refresh()  # credits are states, so a lost one heals
+            if self.shared_key is not None:
+                self.shared_key.update()
             done = self.svc.counters["frames_detected"]
             fps, counted = rate.tick(done - counted), done
             if fps is not None:
@@ -264,6 +271,8 @@ class DetectorService:
 
     def close(self) -> None:
         self.localizer.close()
+        if self.shared_key is not None:
+            self.shared_key.close()
         for sub in self._subs:
             sub.undeclare()
         self.svc.close()
