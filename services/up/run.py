@@ -12,6 +12,7 @@ import json
 import signal
 import sys
 import time
+from collections.abc import Callable
 
 import zenoh
 
@@ -68,7 +69,7 @@ class Run:
         sup: Supervisor,
         stop: StopFlag,
         display: StatusDisplay | None,
-        verdict,
+        verdict: Callable[[list[str]], int],
     ):
         self.session = session
         self.keys = keys
