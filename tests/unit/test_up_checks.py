@@ -1,12 +1,13 @@
-"""services/up/checks.py: each bad `up` setting is one UsageError naming it."""
+"""services/up/checks.py and shared/checks.py: each bad `up` setting is one UsageError naming it."""
 
 from __future__ import annotations
 
 import msgspec
 import pytest
 
-from services.up.checks import check_fps, check_up, check_writable_file, split_args
+from services.up.checks import check_up
 from services.up.launcher import UpSettings
+from shared.checks import check_fps, check_writable_file, split_args
 from shared.settings import UsageError
 
 
