@@ -156,14 +156,23 @@ def test_a_running_monitor_shows_the_counts_everywhere(mesh, tmp_path):
     status = tracker_status({"zone.bay.entered.person": 4, "line.door.in.person": 2}, {"zone.bay.occupancy.person": 1})
     events = [zone_event("enter", "bay", 9, 20), zone_event("cross", "door", 9, 21, direction="out")]
 
-    def published_and_counted():
+    def zones() -> list[dict]:
+        return json.loads(get(url + "api/zones")[1])["zones"]
+
+    def status_counted() -> bool:
         mesh.session.put("vm/svc/tracker/tracker-0/status", m.encode(status), encoding=m.Status.wire_encoding())
+        return zones()[0]["entered"] == {"person": 4}
+
+    wait_for(status_counted, 30, step=0.5, what="the tracker's counts", procs=[monitor])
+    assert zones()[0]["occupancy"] == {"person": 1}
+
+    def events_counted() -> bool:  # sent again until seen: the monitor counts each once
         for ev in events:
             mesh.session.put("vm/cam0/zones", m.encode(ev), encoding=m.ZoneEvent.wire_encoding())
-        zones = json.loads(get(url + "api/zones")[1])["zones"]
-        return zones and zones[0]["occupancy"] == {"person": 2} and zones[0]["entered"] == {"person": 4}
+        return zones()[0]["occupancy"] == {"person": 2}  # the gauge and the enter since
 
-    wait_for(published_and_counted, 30, step=0.5, what="the zone counts", procs=[monitor])
+    wait_for(events_counted, 30, step=0.5, what="the zone events", procs=[monitor])
+    assert zones()[0]["entered"] == {"person": 4}  # the tracker's 4 include more than the one seen
     stats = json.loads(get(url + "api/stats")[1])
     assert stats["lines"]["door"] == {"in": {"person": 2}, "out": {"person": 1}, "camera": "cam0", "frame": "image"}
     families = {f.name: f for f in text_string_to_metric_families(get(url + "metrics")[1].decode())}
