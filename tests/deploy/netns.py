@@ -139,8 +139,10 @@ class Services:
         """``visionmesh ARGS`` inside ``host``, connected to the router unless ``connect`` is False."""
         return self.run(host, name, visionmesh(*args, *self.flags, *(["-e", self.router] if connect else [])))
 
-    def observer(self, host: str, ready: Path, result: Path, timeout: float, *waits: str) -> ManagedProcess:
-        return self.run(host, "observer", observer_argv(self.router, ready, result, timeout, *waits))
+    def observer(
+        self, host: str, ready: Path, result: Path, timeout: float, *waits: str, settle: float = 10.0
+    ) -> ManagedProcess:
+        return self.run(host, "observer", observer_argv(self.router, ready, result, timeout, *waits, settle=settle))
 
     def lossless_detectors(self, replicas: list[str], *args: str) -> None:
         """A lossless detector on each host of ``replicas``, named (and instanced) as its host."""
@@ -152,9 +154,22 @@ class Services:
         args = ["--source", str(video), "--flow", "lossless", "--max-frames", str(frames), "--no-loop"]
         return self.start(host, "camera", "camera", *args)
 
+    def live_detectors(self, replicas: list[str], *args: str) -> None:
+        """A live detector on each host of ``replicas``, named (and instanced) as its host."""
+        for replica in replicas:
+            self.start(replica, replica, "detector", "--instance", replica, *args)
 
-def observer_argv(router: str, ready: Path, result: Path, timeout: float, *waits: str) -> list[str]:
-    """The observer's command line (run it inside a host): it waits for ``waits`` ("detector=2")."""
+    def live_camera(self, host: str, video: Path, frames: int, fps: float) -> ManagedProcess:
+        """The camera publishing the first ``frames`` frames of ``video`` live at ``fps``, once."""
+        args = ["--source", str(video), "--fps", str(fps), "--max-frames", str(frames), "--no-loop"]
+        return self.start(host, "camera", "camera", *args)
+
+
+def observer_argv(
+    router: str, ready: Path, result: Path, timeout: float, *waits: str, settle: float = 10.0
+) -> list[str]:
+    """The observer's command line (run it inside a host): it waits for ``waits`` ("detector=2"),
+    and after the end of stream ``settle`` s at most for the last tracks."""
     return [
         sys.executable,
         "-m",
@@ -170,6 +185,8 @@ def observer_argv(router: str, ready: Path, result: Path, timeout: float, *waits
         str(result),
         "--timeout",
         str(int(timeout)),
+        "--settle",
+        str(settle),
     ]
 
 
@@ -186,7 +203,7 @@ def observe(args) -> int:
     conf.insert_json5("transport/shared_memory/enabled", "false")
     detections: list[tuple[int, str]] = []
     tracked: set[int] = set()
-    end = {"last_seq": None}
+    end: dict = {"last_seq": None, "camera_counters": {}}
     lock = threading.Lock()
 
     def on_detections(sample):
@@ -203,6 +220,7 @@ def observe(args) -> int:
         status = m.decode(sample.payload.to_bytes(), m.Status, str(sample.encoding))
         if status.state == "end_of_stream" and status.info.get("camera_id") == args.camera:
             end["last_seq"] = int(status.info["last_seq"])
+            end["camera_counters"] = dict(status.counters)
 
     want = dict(item.split("=") for item in args.wait)
     deadline = time.monotonic() + args.timeout
@@ -224,14 +242,18 @@ def observe(args) -> int:
         Path(args.ready).write_text(json.dumps({svc: live(svc) for svc in want}))
         while end["last_seq"] is None and time.monotonic() < deadline:
             time.sleep(0.1)
-        settle = time.monotonic() + 10  # the last tracks trail the end of stream
+        settle = time.monotonic() + args.settle  # the last tracks trail the end of stream
         while end["last_seq"] is not None and len(tracked) <= end["last_seq"] and time.monotonic() < settle:
             time.sleep(0.1)
-        stats = {}
+        stats, not_own = {}, {}
         for reply in session.get(keys.stats("detector", "*"), timeout=2.0):
             if reply.ok:
                 st = m.decode(reply.ok.payload.to_bytes(), m.Status, str(reply.ok.encoding))
                 stats[st.instance] = st.counters.get("frames_detected", 0)
+                # Live: frames it received that were another replica's or another consumer's.
+                not_own[st.instance] = sum(
+                    st.counters.get(k, 0) for k in ("frames_for_other_replicas", "frames_for_other_consumers")
+                )
         for sub in subs:
             sub.undeclare()
     with lock:
@@ -240,6 +262,8 @@ def observe(args) -> int:
             "detections": detections,
             "tracked": sorted(tracked),
             "detector_stats": stats,
+            "detector_not_own": not_own,
+            "camera_counters": end["camera_counters"],
         }
     Path(args.result).write_text(json.dumps(result))
     return 0
@@ -256,6 +280,7 @@ def main() -> int:
     obs.add_argument("--ready", required=True, help="written once they are live")
     obs.add_argument("--result", required=True)
     obs.add_argument("--timeout", type=float, default=60.0)
+    obs.add_argument("--settle", type=float, default=10.0, help="after the end, wait this long at most for tracks")
     return observe(parser.parse_args())
 
 
