@@ -99,6 +99,39 @@ def clip_strings(path: Path, topic: str) -> list[str]:
         return [ros.data for _, _, _, ros in reader.iter_decoded_messages(topics=[topic])]
 
 
+def test_a_recorder_writes_mp4_clips_within_its_budget(mesh, tmp_path):
+    """Real processes: two zone events as MP4 clips, with a budget one clip fills: the older goes."""
+    clips = tmp_path / "clips"
+    stamps: list[int] = []
+    sub = mesh.session.declare_subscriber(
+        "vm/cam0/frame", lambda s: stamps.append(m.decode(s.payload.to_bytes(), m.Frame, str(s.encoding)).stamp_ns)
+    )
+    recorder = mesh.start("record", "record", "--clips", str(clips), "--clip-format", "mp4", "--clip-fps", "20",
+                          "--pre-roll-s", "0.5", "--post-roll-s", "0.5", "--clips-max-mb", "0.000001")  # fmt: skip
+    mesh.wait_ready("tool", "*", proc=recorder)
+    camera = mesh.start("camera", "camera", "--source", "synthetic:160x120", "--fps", "20")
+    wait_for(lambda: len(stamps) >= 50, 60, step=0.2, what="50 frames", procs=[camera, recorder])
+    first_at, second_at = stamps[30], stamps[45]
+    for seq, at in ((1, first_at), (2, second_at)):
+        ev = m.ZoneEvent(camera_id="cam0", tracker="t#1", kind="enter", zone="bay", track_id=1, label="person",
+                         seq=seq, stamp_ns=at)  # fmt: skip
+        mesh.session.put("vm/cam0/zones", m.encode(ev), encoding=m.ZoneEvent.wire_encoding())
+    (token,) = mesh.live_tokens("tool")
+    instance = token.rsplit("/", 1)[-1]
+    wait_for(lambda: mesh.stats("tool", instance).counters.get("clips_written") == 2, 60, step=0.3,
+             what="two clips", procs=[camera, recorder])  # fmt: skip
+    camera.stop()
+    sub.undeclare()
+    assert mesh.stats("tool", instance).counters["clips_deleted"] == 1
+    (kept,) = index(clips)
+    assert kept["seq"] == 2 and sorted(p.name for p in clips.glob("*.mp4")) == [kept["file"]]
+    assert kept["file"] == zone_clip("cam0", "t#1", "bay", "enter", "", 1, 2, "mp4")
+    expected = [t for t in sorted(set(stamps)) if second_at - S // 2 <= t <= second_at + S // 2]
+    video = cv2.VideoCapture(str(clips / kept["file"]))
+    assert int(video.get(cv2.CAP_PROP_FRAME_COUNT)) == kept["frames"] == len(expected) >= 15
+    video.release()
+
+
 def _frame(seq: int, stamp_ns: int) -> tuple[str, str, bytes, int]:
     frame = samples.bgr_frame(np.full((48, 64, 3), seq % 255, np.uint8), seq=seq, stamp_ns=stamp_ns)
     return "vm/cam0/frame", m.Frame.wire_encoding(), m.encode(frame), stamp_ns
