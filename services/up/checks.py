@@ -2,18 +2,16 @@
 exit 2, instead of a traceback, a child that fails the same way on every restart, or a run
 that loses its summary at the end.
 
-``check_up(settings)`` runs them all. The generic validators live in shared/checks.py; they are
-re-exported here only until the camera and the monitor import them from there.
+``check_up(settings)`` runs them all; the generic validators it uses (a rate, a file to write,
+extra flags) are shared/checks.py's, which the services that take such settings use too.
 """
 
 from __future__ import annotations
 
 import msgspec
 
-from shared.checks import MAX_FPS, MIN_FPS, check_fps, check_writable_file, split_args
+from shared.checks import check_fps, check_writable_file, split_args
 from shared.settings import UsageError
-
-__all__ = ["MAX_FPS", "MIN_FPS", "check_fps", "check_services", "check_up", "check_writable_file", "split_args"]
 
 
 def check_services(services: list[str], known) -> None:
