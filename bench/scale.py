@@ -1,5 +1,5 @@
 """1, 2 and 4 synthetic cameras at 15 fps with 1 and 2 live detector replicas, through a router;
-and (bench/hosts.py) the bytes a camera's host sends per frame to 2 replicas on 2 other hosts.
+and (bench/hosts.py) the bytes a camera's host sends per frame to 2 replicas on 2 other hosts, lossless and live.
 
 Every configuration runs against its own key prefix on one private ``visionmesh router``, with
 one tracker. This process subscribes to ``<prefix>/*/detections`` and counts distinct frames

@@ -1,7 +1,8 @@
 """N cameras and K detector replicas on one router, at its smallest: 2 cameras, 2 replicas, live.
 
 Each replica serves every camera it discovers, and takes the frames of each whose
-``seq % K`` is its index among the live replicas (sorted by name): no coordinator.
+``seq % K`` is its index among the live replicas (sorted by name): no coordinator. Each camera
+applies the same rule and sends a frame only to its owner, on the owner's own key.
 """
 
 from __future__ import annotations
