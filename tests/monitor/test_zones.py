@@ -26,7 +26,7 @@ BAY = ZoneSpec(name="bay", camera="cam0", polygon=[[10, 10], [200, 10], [200, 15
 DOOR = LineSpec(name="door.1", camera="cam0", start=[0, 300], end=[640, 300])
 
 
-def zone_event(kind: str, zone: str, track_id: int, seq: int, label: str = "person", **fields) -> m.ZoneEvent:
+def zone_event(kind: m.ZoneEventKind, zone: str, track_id: int, seq: int, label: str = "person", **fields):
     return m.ZoneEvent(camera_id="cam0", tracker="t#1", kind=kind, zone=zone, track_id=track_id, label=label,
                        seq=seq, stamp_ns=seq * 1000, **fields)  # fmt: skip
 

@@ -27,8 +27,9 @@ def clip_frame_stamps(path: Path) -> list[int]:
     """The stamps of a clip's image messages, read back with the mcap reader (ROS 2 decoded)."""
     with open(path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        assert reader.get_header().profile == "ros2"
-        topics = [c.topic for c in reader.get_summary().channels.values() if c.topic.startswith("/cam0/image_raw")]
+        summary = reader.get_summary()
+        assert reader.get_header().profile == "ros2" and summary is not None
+        topics = [c.topic for c in summary.channels.values() if c.topic.startswith("/cam0/image_raw")]
         return sorted(
             ros.header.stamp.sec * S + ros.header.stamp.nanosec
             for _, _, _, ros in reader.iter_decoded_messages(topics=topics)
