@@ -264,6 +264,12 @@ def _score_rows(results, names, peers, conds, label):
                     "%", target="> every peer", met=value["ours"] > value[best],
                     samples={n: round(v, 2) for n, v in value.items()})
             )  # fmt: skip
+    idsw = {n: combined(results, n, conds, (1,)).IDSW for n in names}
+    fewest = min(peers, key=lambda n: idsw[n])
+    rows.append(
+        Row("tracker", f"{label}: ID switches vs fewest of a peer, every frame", idsw["ours"], idsw[fewest], fewest,
+            "", samples=idsw)
+    )  # fmt: skip
     return rows
 
 
