@@ -10,7 +10,9 @@ names (services/zones/engine.py ``status_counts()``):
 
 A count that only goes up (entered, crossed) is the more of the two: the tracker's total as of
 its last Status, and the events this monitor saw. Occupancy is the tracker's gauge plus the
-enters less the exits seen since that Status (the events are newer), never below 0.
+enters less the exits seen since that Status (the events are newer), never below 0; the engine
+leaves out the gauge of a zone that is empty now, so a zone and label the Status counts entries
+of but has no gauge for has occupancy 0.
 
 Each ZoneEvent is counted once (a restarted tracker may send one again), and the zones and lines
 that the settings do not declare are kept up to ``max_shapes`` (``zones_refused`` the rest).
@@ -102,8 +104,12 @@ class ZoneCounts:
                 continue
             parsed = (parsed[0], parsed[1], self.labels(parsed[2]))
             report[parsed] = report.get(parsed, 0) + value
-            if parsed[0] == "occupancy":
-                self.since_status.pop(parsed, None)  # the gauge now includes what came before
+        for quantity, name, label in list(report):
+            if quantity == "entered":  # the engine leaves an empty zone's gauge out: it is 0
+                report.setdefault(("occupancy", name, label), 0)
+        for key in report:
+            if key[0] == "occupancy":
+                self.since_status.pop(key, None)  # the gauge now includes what came before
         if report or status.instance in self.reported:
             self.reported[status.instance] = report
 

@@ -78,6 +78,12 @@ def test_counts_are_the_more_of_status_and_events_and_occupancy_follows_the_even
     assert snap["zones"]["bay"] == {"occupancy": {"person": 1}, "entered": {"person": 6}, "camera": "cam0",
                                     "frame": "image"}  # fmt: skip
     assert snap["lines"]["door.1"]["in"] == {"person": 4}
+    # Everyone leaves: the engine's Status has no gauge for an empty zone, only its entries.
+    zones.on_event(zone_event("exit", "bay", 7, 14))
+    zones.on_status(tracker_status({"zone.bay.entered.person": 6}, {}))
+    assert zones.snapshot()["zones"]["bay"]["occupancy"] == {"person": 0}
+    zones.on_event(zone_event("enter", "bay", 8, 15))  # and one comes back in
+    assert zones.snapshot()["zones"]["bay"]["occupancy"] == {"person": 1}
 
 
 def test_a_monitor_with_no_status_counts_the_events_alone_and_bounds_unknown_shapes():
