@@ -107,9 +107,9 @@ class ZoneCounts:
         for quantity, name, label in list(report):
             if quantity == "entered":  # the engine leaves an empty zone's gauge out: it is 0
                 report.setdefault(("occupancy", name, label), 0)
-        for key in report:
-            if key[0] == "occupancy":
-                self.since_status.pop(key, None)  # the gauge now includes what came before
+        for counted in report:
+            if counted[0] == "occupancy":
+                self.since_status.pop(counted, None)  # the gauge now includes what came before
         if report or status.instance in self.reported:
             self.reported[status.instance] = report
 
