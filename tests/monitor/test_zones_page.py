@@ -1,5 +1,6 @@
-"""The live page in a real headless Chromium (#30): the settings' zones and lines drawn over the
-camera's view with their counts, and an event's clip linked from the event grid."""
+"""Real processes (#30): the live page in a headless Chromium draws the settings' zones and lines
+over the camera's view with their counts and links an event's clip from the event grid; a finite
+run's summary has each zone and line."""
 
 from __future__ import annotations
 
@@ -46,3 +47,32 @@ def test_the_page_draws_zones_and_lines_with_counts_and_links_clips(mesh, tmp_pa
     assert '<g class="line" data-line="door"><line x1="0" y1="300" x2="640" y2="300">' in dom
     assert "door: in person 2; out person 1" in dom
     assert f'<a href="/clips/{track_clip("cam0", "t#1", 3)}" class="clip"' in dom
+
+
+def test_the_end_of_run_summary_has_each_zone_and_line(mesh, tmp_path):
+    """Real processes: a finite camera run; the summary JSON and the printed lines have the counts."""
+    settings = tmp_path / "zones.toml"
+    settings.write_text(SETTINGS)
+    summary = tmp_path / "summary.json"
+    port = free_port()
+    url = f"http://127.0.0.1:{port}/"
+    monitor = mesh.start("monitor", "monitor", "--settings", str(settings), "--http", f"127.0.0.1:{port}",
+                         "--no-dashboard", "--summary-json", str(summary), "--exit-at-end",
+                         "--end-timeout-s", "2")  # fmt: skip
+    mesh.wait_ready("monitor", "*", proc=monitor)
+    status = samples.status("tracker", "tracker-0", counters={"zone.bay.entered.person": 3, "line.door.in.person": 1},
+                            gauges={})  # fmt: skip
+
+    def counted() -> bool:
+        mesh.session.put("vm/svc/tracker/tracker-0/status", m.encode(status), encoding=m.Status.wire_encoding())
+        return json.loads(get(url + "api/zones")[1])["zones"][0]["entered"] == {"person": 3}
+
+    wait_for(counted, 30, step=0.3, what="the tracker's counts", procs=[monitor])
+    mesh.start("camera", "camera", "--source", "synthetic:160x120", "--fps", "20", "--max-frames", "20", "--no-loop")
+    assert monitor.wait(60) == 0, monitor.log()[-3000:]
+    written = json.loads(summary.read_text())["zones"]
+    assert written["zones"]["bay"]["entered"] == {"person": 3} and written["zones"]["bay"]["occupancy"] == {"person": 0}
+    assert written["lines"]["door"]["in"] == {"person": 1} and written["lines"]["door"]["out"] == {}
+    log = monitor.log()
+    assert "summary zone bay (cam0): entered person=3; occupancy at the end person=0" in log
+    assert "summary line door (cam0): crossed in person=1; out 0" in log
