@@ -12,6 +12,9 @@ received, for ``visionmesh play`` and exact replays, and the file then has no pr
 holding ``OUT_0.mcap``... and, once finished, the ``metadata.yaml`` that makes it a ``ros2 bag``
 folder (``bag_metadata.py``; not with ``--exact``).
 
+``--clips DIR`` also (or, without OUT, only) writes a clip per track and per zone event into DIR,
+with pre- and post-roll, indexed and kept within a budget (clips.py, clip_index.py; docs/recording.md).
+
 The recorder's Status info has ``output`` (the current file, absolute) and ``output_start_ns``
 (the log time of its first message, else when it was opened): the monitor's events log points
 each event into the recording with them (``services/monitor/events_log.py``).

@@ -47,6 +47,9 @@ def test_the_page_draws_zones_and_lines_with_counts_and_links_clips(mesh, tmp_pa
     assert '<g class="line" data-line="door"><line x1="0" y1="300" x2="640" y2="300">' in dom
     assert "door: in person 2; out person 1" in dom
     assert f'<a href="/clips/{track_clip("cam0", "t#1", 3)}" class="clip"' in dom
+    assert '<section id="zones-section">' in dom  # the table of every zone and line, shown
+    assert "<tr><td>zone bay</td><td>cam0</td><td>person 2</td><td>person 4</td>" in dom
+    assert "<tr><td>line door</td><td>cam0</td><td></td><td></td><td>person 2</td><td>person 1</td></tr>" in dom
 
 
 def test_the_end_of_run_summary_has_each_zone_and_line(mesh, tmp_path):
