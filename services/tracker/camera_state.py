@@ -39,12 +39,15 @@ class CameraState:
     """Seqs pushed to the reorderer and not yet applied (not checkpointed: a restart holds none).
     The Ack lists them, so that the camera can tell detections that went nowhere."""
 
-    def to_state(self) -> dict:
-        """The state as builtins only, for a checkpoint; ``from_state`` reads it back."""
+    def to_state(self, applied_below: int | None = -1) -> dict:
+        """The state as builtins only, for a checkpoint; ``from_state`` reads it back.
+        ``applied_below``: the seq below which every frame is tracked (default: every frame the
+        reorderer released), where a restored camera's reorderer carries on."""
+        next_seq = self.reorder.next_seq if applied_below == -1 else applied_below
         return {
             "tracker": self.tracker.to_state(),
             "events": self.events.to_state(),
-            "next_seq": self.reorder.next_seq,
+            "next_seq": next_seq,
             "thumbs": [[k, v[0], v[1]] for k, v in self.thumbs.items()],
             "held": [msgspec.to_builtins(ev) for _, ev in self.held],
             "stream": self.stream,

@@ -12,7 +12,7 @@ from services.tracker.byte_tracker import ByteTracker, TrackerConfig
 from services.tracker.camera_state import CameraState, TrackerState
 from services.tracker.events import EventBuilder
 from services.tracker.publish import TrackPublisher
-from services.tracker.reorder import Reorderer
+from services.tracker.reorder import FusionOrder, Reorderer
 from shared import messages as m
 from shared.service import RateLimitedLog
 
@@ -27,6 +27,10 @@ class CameraPolicy:
     """Live: after an end of stream, end the tracks once idle this long."""
     camera_ttl_s: float = 300.0
     """Live: forget a camera silent this long."""
+    fusion_wait_s: float = 1.0
+    """The longest a camera's frame waits for the other cameras' frames of its media time."""
+    start_wait_s: float = 0.0
+    """After the first frame: hold every camera's frames this long, for cameras started later."""
 
 
 class Cameras:
@@ -62,6 +66,9 @@ class Cameras:
         self.counters = counters
         self.warn = warn
         self.on_first_frame = on_first_frame
+        # Every camera's frames are tracked in media-time order (reorder.py): fusion across
+        # cameras then sees the same sequence on every machine and layout.
+        self.order = FusionOrder(self._apply_ordered, max_wait_s=policy.fusion_wait_s, start_wait_s=policy.start_wait_s)
 
     def _camera(self, camera_id: str) -> CameraState | None:
         cam = self.state.cameras.get(camera_id)
@@ -94,24 +101,39 @@ class Cameras:
         self.on_first_frame(msg.seq)
         cam.last_activity = now
         if msg.stream != cam.stream:
-            self._new_stream(cam, msg.stream)
+            self._new_stream(msg.camera_id, cam, msg.stream)
         applied = 0
         if cam.reorder.next_seq is None or msg.seq >= cam.reorder.next_seq:
             cam.received.add(msg.seq)
         for ready in cam.reorder.push(msg.seq, msg, now, msg.instance):
-            self._apply(cam, ready)
-            applied += 1
+            applied += self.order.take(ready, now)
         return applied
 
-    def _apply(self, cam: CameraState, msg: m.Detections) -> None:
-        cam.received.discard(msg.seq)
-        self.publisher.apply(cam, msg)
+    def _apply_ordered(self, msg: m.Detections) -> None:
+        """A frame whose turn came in media-time order: tracked, if its camera is still here."""
+        cam = self.state.cameras.get(msg.camera_id)
+        if cam is not None:
+            cam.received.discard(msg.seq)
+            self.publisher.apply(cam, msg)
 
-    def _new_stream(self, cam: CameraState, stream: str) -> None:
+    def applied_below(self, camera_id: str, cam: CameraState) -> int | None:
+        """The seq below which every frame of the camera is tracked (None: none released yet):
+        what Acks and checkpoints may count as done. Frames waiting for the media-time order
+        are not."""
+        if cam.reorder.next_seq is None:
+            return None
+        return self.order.applied_below(camera_id, cam.reorder.next_seq)
+
+    def on_camera_running(self, camera_id: str) -> None:
+        """A camera's Status says it runs: its frames are waited for before later ones are fused."""
+        self.order.expect(camera_id)
+
+    def _new_stream(self, camera_id: str, cam: CameraState, stream: str) -> None:
         """The camera started a new run: its seqs start again, so ordering starts again too. What is
         still buffered from the old run goes first; the tracks live on (stamps keep rising)."""
         for ready in cam.reorder.flush():
-            self._apply(cam, ready)
+            self.order.take(ready, cam.last_activity)
+        self.order.forget(camera_id)  # the old run's frames are tracked before the new run's
         stats = cam.reorder.stats
         cam.reorder = self.new_reorderer()
         cam.reorder.stats = stats
@@ -141,29 +163,39 @@ class Cameras:
     def tick(self, now: float) -> int:
         """Between inbox items: what the reorder windows release, held events whose wait is over,
         ended streams, forgotten cameras. Returns the frames applied."""
-        applied = 0
+        applied = self.order.tick(now)
         for camera_id, cam in list(self.state.cameras.items()):
             for ready in cam.reorder.pop_ready(now):
-                self._apply(cam, ready)
-                applied += 1
+                applied += self.order.take(ready, now)
             if cam.held:  # a held event's wait may be over with no new detections
                 self.publisher.publish_events(cam, camera_id, [])
-            self._maybe_end(camera_id, cam, now)
+            applied += self._maybe_end(camera_id, cam, now)
             if not self.policy.lossless and cam.last_activity and now - cam.last_activity > self.policy.camera_ttl_s:
-                self.publisher.flush(camera_id, cam)
-                del self.state.cameras[camera_id]
-                self.counters["cameras_forgotten"] += 1
+                self._forget(camera_id, cam)
         return applied
 
-    def _maybe_end(self, camera_id: str, cam: CameraState, now: float) -> None:
-        """At end of stream, end every track once the last frame is in (or, live, all went quiet)."""
+    def _forget(self, camera_id: str, cam: CameraState) -> None:
+        """A live camera silent too long: what it still had waiting is tracked, its tracks end."""
+        self.order.forget(camera_id)
+        self.publisher.flush(camera_id, cam)
+        self.state.spatial.forget(camera_id)
+        del self.state.cameras[camera_id]
+        self.counters["cameras_forgotten"] += 1
+
+    def _maybe_end(self, camera_id: str, cam: CameraState, now: float) -> int:
+        """At end of stream, end every track once the last frame is in (or, live, all went quiet)
+        and tracked: a frame still waiting for the media-time order is not. Returns the frames
+        applied."""
         if cam.end_of_stream_seq is None or cam.flushed:
-            return
+            return 0
         done = cam.reorder.next_seq is not None and cam.reorder.next_seq > cam.end_of_stream_seq
-        if done or (not self.policy.lossless and now - cam.last_activity > self.policy.end_idle_s):
-            for ready in cam.reorder.flush():
-                self._apply(cam, ready)
+        if not (done or (not self.policy.lossless and now - cam.last_activity > self.policy.end_idle_s)):
+            return 0
+        applied = sum(self.order.take(ready, now) for ready in cam.reorder.flush())
+        applied += self.order.end(camera_id, now)
+        if not self.order.holds(camera_id):
             self.publisher.flush(camera_id, cam)
+        return applied
 
     def reset_counts(self) -> None:
         """Restart the unique counts (a stats query with ``?reset``)."""
@@ -174,6 +206,8 @@ class Cameras:
         self.state.dirty = True
 
     def flush_all(self) -> None:
+        """The tracker stops: every frame still waiting is tracked, then every track ends."""
+        self.order.flush()
         for camera_id, cam in self.state.cameras.items():
             self.publisher.flush(camera_id, cam)
 

@@ -21,6 +21,15 @@ from services.tracker.reorder import Reorderer
 from services.tracker.spatial import Spatial
 from shared import messages as m
 
+AppliedBelow = Callable[[str, CameraState], "int | None"]
+"""(camera id, camera) -> the seq below which every frame of the camera is tracked (None: none)."""
+
+
+def _released_below(camera_id: str, cam: CameraState) -> int | None:
+    """Every frame its reorderer released is tracked (no media-time order in between)."""
+    return cam.reorder.next_seq
+
+
 _RESTORE_ERRORS = (KeyError, TypeError, ValueError, IndexError, AttributeError, msgspec.ValidationError)
 """What a checkpoint that passed its checksum but not its meaning raises while it is restored."""
 
@@ -35,6 +44,8 @@ class Checkpointer:
         log: where what was found is said (errors for files set aside).
         counters, info: the service's Status dicts (``rejected.state.<file>``, ``checkpoint``).
         interval_s: checkpoint at most this often.
+        applied_below: a camera's seq below which every frame is tracked (cameras.py: frames
+            waiting for the media-time order are not).
     """
 
     def __init__(
@@ -46,6 +57,7 @@ class Checkpointer:
         counters: MutableMapping[str, int],
         info: MutableMapping[str, str],
         interval_s: float = 0.5,
+        applied_below: AppliedBelow = _released_below,
     ):
         self.file = checkpoint
         self.journal_file = journal
@@ -54,6 +66,7 @@ class Checkpointer:
         self.counters = counters
         self.info = info
         self.interval_s = interval_s
+        self.applied_below = applied_below
         self.last_saved = 0.0
         self.restart_note = ""
         """After a checkpoint set aside: the note, until the first frame names where counts restart."""
@@ -127,12 +140,12 @@ class Checkpointer:
                 TrackerCheckpoint(
                     run_id=state.run_id,
                     event_id=state.event_id,
-                    cameras={cid: cam.to_state() for cid, cam in state.cameras.items()},
+                    cameras={cid: cam.to_state(self.applied_below(cid, cam)) for cid, cam in state.cameras.items()},
                     spatial=object_state.to_data(state.spatial) if state.spatial.motion else None,
                 )
             )
-        for cam in state.cameras.values():
-            cam.saved_below = cam.reorder.next_seq or 0
+        for cid, cam in state.cameras.items():
+            cam.saved_below = self.applied_below(cid, cam) or 0
             cam.saved_flushed = cam.flushed
         if self.journal_file is not None:
             self.journal_file.rotate(history.snapshot())
@@ -159,18 +172,25 @@ class AckSender:
             was restored.
         durable: frames retire at the checkpoint's watermark (else at what was applied).
         send: ``send(camera_id, ack)`` puts it on the wire.
+        applied_below: as the Checkpointer's.
     """
 
     def __init__(
-        self, state: TrackerState, process_run: str, durable: bool, send: Callable[[str, m.Ack], None]
+        self,
+        state: TrackerState,
+        process_run: str,
+        durable: bool,
+        send: Callable[[str, m.Ack], None],
+        applied_below: AppliedBelow = _released_below,
     ) -> None:
+        self.applied_below = applied_below
         self.state = state
         self.process_run = process_run
         self.durable = durable
         self.send = send
 
     def ack(self, camera_id: str, cam: CameraState) -> m.Ack:
-        applied = cam.reorder.next_seq or 0
+        applied = self.applied_below(camera_id, cam) or 0
         cam.received = {s for s in cam.received if s >= applied}  # what a skipped gap left behind
         return m.Ack(
             camera_id=camera_id,

@@ -92,6 +92,27 @@ class TrackerSettings(CommonSettings, kw_only=True, forbid_unknown_fields=True):
             ge=0,
         ),
     ] = 0.5
+    fusion_wait_s: Annotated[
+        float,
+        Meta(
+            description="live: the longest a camera's frame waits for the other cameras' frames of its"
+            " media time, so that frames are fused in media-time order",
+            ge=0,
+        ),
+    ] = 0.3
+    lossless_fusion_wait_s: Annotated[
+        float,
+        Meta(description="lossless: the same wait (a camera that runs sends every frame)", ge=0),
+    ] = 10.0
+    lossless_start_wait_s: Annotated[
+        float,
+        Meta(
+            description="lossless: after the first frame, hold every camera's frames this long (less once"
+            " every running camera has sent), so that a camera started up to this much later is fused"
+            " in media-time order too (live: no start wait)",
+            ge=0,
+        ),
+    ] = 10.0
 
 
 class TrackerService:
@@ -121,6 +142,7 @@ class TrackerService:
             svc.counters,
             svc.info,
             s.checkpoint_interval_s,
+            applied_below=lambda camera_id, cam: self.cameras.applied_below(camera_id, cam),
         )
         try:
             self.checkpointer.restore(self.state, self.history)  # it rewrites the journal: a full folder shows now
@@ -129,7 +151,13 @@ class TrackerService:
         svc.info["run"] = self.state.run_id
         self.ack_pubs: dict[str, zenoh.Publisher] = {}
         # New on every start, unlike run_id: tells the camera that a checkpoint was restored.
-        self.acks = AckSender(self.state, secrets.token_hex(4), self.checkpointer.durable, self._send_ack)
+        self.acks = AckSender(
+            self.state,
+            secrets.token_hex(4),
+            self.checkpointer.durable,
+            self._send_ack,
+            applied_below=lambda camera_id, cam: self.cameras.applied_below(camera_id, cam),
+        )
         k = svc.keys
         self.thumbnails = ThumbnailFetcher(zenoh_query(session), k, self.inbox.put, svc.counters)
         self.outputs = ZenohOutputs(svc, self.lossless)
@@ -151,6 +179,8 @@ class TrackerService:
                 update_score_delta=s.update_score_delta,
                 end_idle_s=s.end_idle_s,
                 camera_ttl_s=s.camera_ttl_s,
+                fusion_wait_s=s.lossless_fusion_wait_s if self.lossless else s.fusion_wait_s,
+                start_wait_s=s.lossless_start_wait_s if self.lossless else 0.0,
             ),
             self.state,
             self.publisher,
@@ -277,7 +307,12 @@ class TrackerService:
 
     def _on_camera_status(self, sample: zenoh.Sample, now: float) -> None:
         status = self.svc.decode(sample, m.Status)
-        if status is None or status.state != "end_of_stream":
+        if status is None:
+            return
+        if status.state in ("starting", "ready"):  # it runs: fuse none of its media time without it
+            self.cameras.on_camera_running(status.info.get("camera_id", status.instance))
+            return
+        if status.state != "end_of_stream":
             return
         refused = self.cameras.on_end_of_stream(status, now)
         if refused is not None:
