@@ -34,9 +34,11 @@ def test_two_cameras_two_replicas_live(mesh: Mesh, shared_data):
         with lock:
             tracks[msg.camera_id] += 1
 
+    session = mesh.session
+    assert session is not None  # the mesh opened it, or its fixture failed
     subs = [
-        mesh.session.declare_subscriber(f"{mesh.prefix}/*/detections", on_detections),
-        mesh.session.declare_subscriber(f"{mesh.prefix}/*/tracks", on_tracks),
+        session.declare_subscriber(f"{mesh.prefix}/*/detections", on_detections),
+        session.declare_subscriber(f"{mesh.prefix}/*/tracks", on_tracks),
     ]
     try:
         replicas = [
