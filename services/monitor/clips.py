@@ -10,13 +10,31 @@ path, no link (``check_clip_name`` is part of the web server's one validation bo
 from __future__ import annotations
 
 import os
+import re
 import stat
 from pathlib import Path
 
-from services.recorder.clip_index import CLIP_NAME, track_clip, zone_clip
 from shared import messages as m
 
 CONTENT_TYPES = {"mcap": "application/octet-stream", "mp4": "video/mp4"}
+CLIP_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,250}\.(mcap|mp4)")
+"""What a clip's file name may be, whole (``fullmatch``): the only names served."""
+
+
+# The recorder's naming rule (services/recorder/clip_index.py), written out again: the monitor
+# may not import the recorder (tests/unit/test_layers.py); tests/monitor/test_clips_served.py
+# checks that the two agree.
+def track_clip(camera_id: str, tracker: str, track_id: int, fmt: str = "mcap") -> str:
+    """The file name of a track's clip."""
+    return f"track_{camera_id}_{tracker.replace('#', '-')}_{track_id}.{fmt}"
+
+
+def zone_clip(
+    camera_id: str, tracker: str, zone: str, kind: str, direction: str, track_id: int, seq: int, fmt: str = "mcap"
+) -> str:
+    """The file name of a zone event's clip."""
+    what = f"{kind}-{direction}" if direction else kind
+    return f"zone_{camera_id}_{tracker.replace('#', '-')}_{zone}_{what}_{track_id}_{seq}.{fmt}"
 
 
 def check_clip_name(name: str) -> bool:

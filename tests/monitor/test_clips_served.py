@@ -7,8 +7,10 @@ import http.client
 import json
 import os
 
+from services.monitor import clips as monitor_clips
 from services.monitor.clips import ClipLinks, check_clip_name
 from services.monitor.web import check_request
+from services.recorder import clip_index
 from services.recorder.clip_index import track_clip, zone_clip
 from shared import messages as m
 from shared.procs import wait_for
@@ -35,6 +37,17 @@ def test_clip_names_are_checked_at_the_boundary():
     refused = check_request("GET", "/clips/notes.txt", "127.0.0.1", allowed, True, None, "notes.txt")
     assert refused is not None and refused[:2] == (400, "bad_clip")
     assert check_request("GET", "/clips/a.mcap", "127.0.0.1", allowed, True, None, "a.mcap") is None
+
+
+def test_the_monitor_names_clips_as_the_recorder_does():
+    """The naming rule is written twice (the monitor may not import the recorder): the same names."""
+    for args in (("cam0", "t#1", 3), ("cam.a-1", "tracker-0#a1b2", 0), ("c", "t", 12345)):
+        for fmt in ("mcap", "mp4"):
+            assert monitor_clips.track_clip(*args, fmt) == clip_index.track_clip(*args, fmt)
+    for args in (("cam0", "t#1", "door.1", "cross", "in", 3, 9), ("cam0", "t", "bay", "loiter", "", 0, 0)):
+        assert monitor_clips.zone_clip(*args) == clip_index.zone_clip(*args)
+        assert check_clip_name(monitor_clips.zone_clip(*args))
+    assert monitor_clips.CLIP_NAME.pattern == clip_index.CLIP_NAME.pattern
 
 
 def test_links_follow_from_the_event(tmp_path):
@@ -84,11 +97,9 @@ def test_a_running_monitor_links_and_serves_clips_and_nothing_else(mesh, tmp_pat
     (record,) = wait_for(events, 20, step=0.3, what="the event", procs=[monitor])
     assert record["clip"] == "/clips/" + name
     wait_for(lambda: log.exists() and len(log.read_text().splitlines()) == 2, 20, what="two log records")
-    logged = [json.loads(line) for line in log.read_text().splitlines()]
-    assert logged[0]["clip"] == "/clips/" + name
-    assert logged[1]["record"] == "zone" and logged[1]["clip"] == "/clips/" + zone_clip(
-        "cam0", "t#1", "bay", "enter", "", 3, 5
-    )
+    logged = {r.get("record", "track"): r for r in map(json.loads, log.read_text().splitlines())}  # in any order
+    assert logged["track"]["clip"] == "/clips/" + name
+    assert logged["zone"]["clip"] == "/clips/" + zone_clip("cam0", "t#1", "bay", "enter", "", 3, 5)
     (token,) = mesh.live_tokens("monitor")
     counters = mesh.stats("monitor", token.rsplit("/", 1)[-1]).counters
     assert counters.get("rejected.http.no_clip") == 2 and counters.get("rejected.http.bad_clip") == 3, counters
