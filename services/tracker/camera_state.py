@@ -12,6 +12,7 @@ from services.tracker.byte_tracker import ByteTracker
 from services.tracker.events import EventBuilder, ObjectEvent
 from services.tracker.reorder import Reorderer
 from services.tracker.spatial import Spatial
+from services.tracker.zone_events import TrackerZones
 
 
 @dataclass
@@ -85,10 +86,12 @@ class CameraState:
 @dataclass
 class TrackerState:
     """What the tracker's parts share (cameras.py, publish.py, checkpoint.py): the run, the next
-    event id, every camera and the 3D state; ``dirty`` once anything a checkpoint keeps changed."""
+    event id, every camera, the 3D state and the zones (None: none declared); ``dirty`` once
+    anything a checkpoint keeps changed."""
 
     run_id: str
     spatial: Spatial
     event_id: int = 0
     cameras: dict[str, CameraState] = field(default_factory=dict)
     dirty: bool = False
+    zones: TrackerZones | None = None

@@ -216,7 +216,8 @@ def fill_stats(
     state: TrackerState, counters: MutableMapping[str, int], gauges: MutableMapping[str, float], info: dict[str, str]
 ) -> None:
     """The Status figures of every camera: active tracks, reorder counts, tracked frames, ends,
-    streams and unique counts (3D cameras: counted once across the cameras of their frame)."""
+    streams and unique counts (3D cameras: counted once across the cameras of their frame), and
+    the zones' counts."""
     cams = state.cameras
     gauges["active_tracks"] = float(sum(len(c.tracker.active_ids()) for c in cams.values()))
     counters["reorder_late"] = sum(c.reorder.stats.late for c in cams.values())
@@ -232,3 +233,5 @@ def fill_stats(
         counts = state.spatial.unique_counts(camera_id)  # None: a camera without 3D counts its own
         for class_id, n in (cam.events.unique_counts() if counts is None else counts).items():
             counters[f"unique.{camera_id}.{cam.labels.get(class_id, str(class_id))}"] = n
+    if state.zones is not None:
+        state.zones.fill_status(counters, gauges)

@@ -95,6 +95,8 @@ class Checkpointer:
             spatial = object_state.from_data(value.spatial) if value.spatial is not None else None
             if spatial is not None and not isinstance(spatial, Spatial):
                 raise ValueError(f"3D state is a {type(spatial).__name__}")
+            if value.zones is not None and state.zones is not None:
+                state.zones.restore(value.zones)
         except _RESTORE_ERRORS as exc:
             assert self.file is not None
             return self.file.set_aside(f"invalid {type(exc).__name__} {exc}"[:80])
@@ -142,6 +144,7 @@ class Checkpointer:
                     event_id=state.event_id,
                     cameras={cid: cam.to_state(self.applied_below(cid, cam)) for cid, cam in state.cameras.items()},
                     spatial=object_state.to_data(state.spatial) if state.spatial.motion else None,
+                    zones=state.zones.to_state() if state.zones is not None else None,
                 )
             )
         for cid, cam in state.cameras.items():

@@ -53,6 +53,8 @@ class TrackerCheckpoint(msgspec.Struct, kw_only=True, forbid_unknown_fields=True
     """Camera id -> ``CameraState.to_state()``."""
     spatial: Any = None
     """The 3D state as ``object_state.to_data`` wrote it (None: no 3D yet)."""
+    zones: Any = None
+    """The zones' state as ``TrackerZones.to_state`` wrote it (None: no zones declared)."""
 
 
 @dataclass

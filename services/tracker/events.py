@@ -43,6 +43,8 @@ class ObjectEvent:
     best_box: tuple[float, float, float, float]
     best_seq: int  # frame of the best view
     best_stamp_ns: int
+    current_zones: tuple[str, ...] = ()  # filled by the tracker's zones (zone_events.py)
+    entered_zones: tuple[str, ...] = ()
 
 
 @dataclass

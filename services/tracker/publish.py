@@ -60,9 +60,10 @@ class ZenohOutputs:
     def _pub(self, camera_id: str, stream: str) -> zenoh.Publisher:
         pub = self.pubs.get((camera_id, stream))
         if pub is None:
-            msg_type: type[m.Message] = m.TrackEvent if stream == "events" else m.Tracks
+            msg_type = _STREAM_TYPES[stream]
+            reliable = stream != "tracks"  # events and zone events are never lost
             pub = self.pubs[(camera_id, stream)] = self.svc.publisher(
-                self.svc.keys.stream(camera_id, stream), msg_type, lossless=stream == "events" or self.lossless
+                self.svc.keys.stream(camera_id, stream), msg_type, lossless=reliable or self.lossless
             )
         return pub
 
@@ -73,6 +74,14 @@ class ZenohOutputs:
     def event(self, msg: m.TrackEvent) -> None:
         with self.svc.guard("publish"):
             self._pub(msg.camera_id, "events").put(m.encode(msg))
+
+    def zone(self, msg: m.ZoneEvent) -> None:
+        with self.svc.guard("publish"):
+            self._pub(msg.camera_id, "zones").put(m.encode(msg))
+
+
+_STREAM_TYPES: dict[str, type[m.Message]] = {"tracks": m.Tracks, "events": m.TrackEvent, "zones": m.ZoneEvent}
+"""The message type of each stream the tracker publishes (keys.stream's last part)."""
 
 
 @dataclass(frozen=True)
@@ -150,6 +159,7 @@ class TrackPublisher:
         events = cam.events.process(out, msg.camera_id, msg.seq, msg.stamp_ns)
         tracks = _tracks(out, cam.labels)
         self.state.spatial.on_tracks(msg, tracks, out.removed)
+        zones = self.state.zones
         self.outputs.tracks(
             m.Tracks(
                 camera_id=msg.camera_id,
@@ -163,6 +173,8 @@ class TrackPublisher:
                 tracks=tracks,
             )
         )
+        if zones is not None:  # after 3D: ground zones need the positions and fused object ids
+            zones.on_tracks(msg.camera_id, msg.seq, msg.stamp_ns, tracks, self.state.run_id)
         self.counters["frames_tracked"] += 1
         cam.frames_tracked += 1
         self.state.dirty = True
@@ -195,6 +207,8 @@ class TrackPublisher:
         """Publish ``events`` in order; a 'new' one without a thumbnail yet holds back itself and
         what follows it (event ids stay in order) until one exists or its wait is over."""
         now = time.monotonic()
+        if self.state.zones is not None:  # the zones as of this frame, however long it is held
+            events = [self.state.zones.with_zones(ev) for ev in events]
         cam.held.extend((now + THUMBNAIL_WAIT_S, ev) for ev in events)
         counted = False
         try:
@@ -241,6 +255,8 @@ class TrackPublisher:
             publish_ns=time.time_ns(),
             thumbnail_jpeg=thumb,
             thumbnail_note=note,
+            current_zones=list(ev.current_zones),
+            entered_zones=list(ev.entered_zones),
         )
         self.state.spatial.on_event(msg)
         self.state.event_id += 1
@@ -258,5 +274,7 @@ class TrackPublisher:
         cam.flushed = True
         self.state.dirty = True
         out = cam.tracker.flush()
+        if self.state.zones is not None:  # objects inside exit before their tracks' 'end' events
+            self.state.zones.end_camera(camera_id, self.state.run_id)
         self.publish_events(cam, camera_id, cam.events.flush(out, camera_id), final=True)
         self.on_counts()

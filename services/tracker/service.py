@@ -26,6 +26,8 @@ from services.tracker.publish import PublishConfig, TrackPublisher, ZenohOutputs
 from services.tracker.reorder import Reorderer
 from services.tracker.spatial import Spatial
 from services.tracker.thumbnails import ThumbnailFetcher, zenoh_query
+from services.tracker.zone_events import TrackerZones, zone_settings
+from services.zones.spec import GroundSpec, LineSpec, ZoneSpec
 from shared import messages as m
 from shared.rates import RateWindow
 from shared.service import Service, serve
@@ -113,6 +115,21 @@ class TrackerSettings(CommonSettings, kw_only=True, forbid_unknown_fields=True):
             ge=0,
         ),
     ] = 10.0
+    zones: Annotated[
+        list[ZoneSpec],
+        Meta(description="zones (the settings file's [[zones]] tables): enter, exit and loiter events and counts"),
+    ] = []
+    lines: Annotated[
+        list[LineSpec], Meta(description="lines (the settings file's [[lines]] tables): cross events, in and out")
+    ] = []
+    ground: Annotated[
+        list[GroundSpec],
+        Meta(description="ground planes of cameras without depth (the settings file's [[ground]] tables)"),
+    ] = []
+
+
+ZONE_TABLES = ("zones", "lines", "ground")
+"""Settings only a settings file gives (tables, no flags)."""
 
 
 class TrackerService:
@@ -128,9 +145,12 @@ class TrackerService:
         self.svc = svc = Service(session, "tracker", s, on_reset=lambda: self.inbox.put(("reset", None)))
         self.lossless = s.flow == "lossless"
         self.inbox: queue.SimpleQueue = queue.SimpleQueue()
+        self.outputs = ZenohOutputs(svc, self.lossless)
+        zones = zone_settings(s.zones, s.lines, s.ground)
         self.state = TrackerState(
             run_id=f"{svc.instance}#{secrets.token_hex(3)}",
             spatial=Spatial(s.fusion_tolerance_m),  # 3D and one count across cameras (spatial.py)
+            zones=TrackerZones(zones, self.outputs, svc.counters) if zones.zones or zones.lines else None,
         )
         self.history = EventHistory(s.history)
         checkpoint_path, journal_path = state_paths(s.state_dir, svc.instance)
@@ -160,7 +180,6 @@ class TrackerService:
         )
         k = svc.keys
         self.thumbnails = ThumbnailFetcher(zenoh_query(session), k, self.inbox.put, svc.counters)
-        self.outputs = ZenohOutputs(svc, self.lossless)
         self.publisher = TrackPublisher(
             PublishConfig(max_detections=s.max_detections, thumbnails=s.thumbnails),
             self.state,
@@ -333,9 +352,10 @@ class TrackerService:
 
 
 def add_arguments(parser) -> None:
-    add_flags(parser, TrackerSettings)
+    add_flags(parser, TrackerSettings, skip=ZONE_TABLES)
 
 
 def main(args) -> int:
     s = load(TrackerSettings, "tracker", args)
+    zone_settings(s.zones, s.lines, s.ground)  # a bad zone: one line and exit 2, before any Zenoh
     return serve(s, lambda session: TrackerService(session, s))
