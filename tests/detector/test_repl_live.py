@@ -110,3 +110,25 @@ def test_the_frame_key_carries_frames_only_while_somebody_else_subscribes(mesh, 
     finally:
         watch.undeclare()
     assert wait_for(lambda: not frame_key_grows(10), 30, 0.1), "frames on vm/cam0/frame after the viewer left"
+
+
+def test_when_a_replica_dies_the_other_takes_every_frame_again(mesh, shared_data):
+    procs = [_replica(mesh, shared_data, name) for name in REPLICAS]
+    for name, proc in zip(REPLICAS, procs):
+        mesh.wait_ready("detector", name, proc=proc)
+    sub, inbox = collect_detections(mesh.session)
+    camera = mesh.start("camera", "camera", "--source", "synthetic:320x240", "--fps", "10")
+    mesh.wait_ready("camera", "cam0", proc=camera)
+    wait_for(lambda: _published(mesh).get("frames_to_replica_keys", 0) > 5, 30, 0.2, procs=[camera, *procs])
+    procs[0].kill9()  # det-a: its token goes with its session
+    killed = _published(mesh)["frames_published"]
+    got: list[tuple[float, int, str]] = []
+
+    def both_parities_from_det_b() -> bool:
+        got.extend(drain(inbox))
+        return {seq % 2 for _, seq, inst in got if inst == "det-b" and seq > killed + 10} == {0, 1}
+
+    # Alone again, det-b takes vm/*/frame once more and the camera publishes there alone.
+    wait_for(both_parities_from_det_b, 60, 0.2, what="det-b detecting even and odd seqs", procs=[camera, procs[1]])
+    sub.undeclare()
+    assert mesh.stats("camera", "cam0").gauges["live_replicas"] == 1
