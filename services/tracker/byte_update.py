@@ -39,8 +39,8 @@ TENTATIVE, TRACKED, LOST = 0, 1, 2
 VOTE_SLOTS = 4  # labels a track keeps votes for (the majority vote is exact up to this many)
 NO_CLASS = np.iinfo(np.int64).min  # an unused vote slot
 PAIR_LIMIT = 1 << 12  # tracks x detections above this: candidates by class and position (a sweep)
-MAX_SWEEP = 1 << 16  # pairs a sweep may look at in one update (see shed)
-MAX_PAIRS = 1 << 14  # overlapping pairs one update weighs at most (see shed)
+MAX_SWEEP = 1 << 15  # pairs a sweep may look at in one update (see shed)
+MAX_PAIRS = 1 << 13  # overlapping pairs one update weighs at most (see shed)
 
 # Columns of F (float64): Kalman mean (cx cy w h and their velocities), covariance blocks
 # pp pv vv (4 each, kalman.py), last / best / summed matched score, last matched box, vote
