@@ -164,6 +164,12 @@ def read_toml(path: str) -> dict[str, Any]:
         raise UsageError(f"malformed TOML in {path}: {exc}") from None
 
 
+SHARED_TABLES = ("zones", "lines", "ground")
+"""Top-level arrays of tables (``[[zones]]``, ``[[lines]]``, ``[[ground]]``) handed whole to every
+settings class that declares a field of that name (the tracker's, the monitor's): one settings
+file declares them once, for ``up`` and for each service run alone."""
+
+
 def _table_fields(table: str) -> set[str] | None:
     """The keys of ``table``; None when its command cannot be imported here (an optional
     dependency missing), so that its keys are not checked rather than all refused."""
@@ -197,11 +203,17 @@ def check_file(path: str, data: dict[str, Any] | None = None) -> list[str]:
                 known = fields[key]
                 if known is not None:
                     problems += [f"{path}: {where}: unknown key {k!r}" for k in entry if k not in known]
+        elif key in SHARED_TABLES and not _is_table_array(value):
+            problems.append(f"{path}: {key} must be an array of tables ([[{key}]])")
         elif isinstance(value, dict):
             problems.append(f"{path}: unknown table [{key}] (tables: {', '.join(TABLES)})")
         elif key not in everyone and not unchecked:
             problems.append(f"{path}: top level: unknown key {key!r} (no service has this setting)")
     return problems
+
+
+def _is_table_array(value: Any) -> bool:
+    return isinstance(value, list) and all(isinstance(v, dict) for v in value)
 
 
 def _from_toml(path: str, section: str, names: set[str], env, check: bool) -> dict[str, Any]:
@@ -211,7 +223,11 @@ def _from_toml(path: str, section: str, names: set[str], env, check: bool) -> di
         raise UsageError("\n".join(problems))
     # Top-level keys apply to every service that has the setting; its [section] table overrides
     # them for that service, and for a camera of ``up``, its [[cameras]] entry overrides both.
+    # So do the shared arrays of tables (SHARED_TABLES): [[zones]] for the tracker and the monitor.
     merged = {k: v for k, v in data.items() if k in names and k not in TABLES}
+    for key in SHARED_TABLES:
+        if key in merged and not _is_table_array(merged[key]):
+            raise UsageError(f"{path}: {key} must be an array of tables ([[{key}]])")
     merged.update(data.get(section, {}))
     entry = env.get(CAMERAS_ENTRY_ENV)
     entries = data.get("cameras", [])
