@@ -199,7 +199,7 @@ class Camera:
         if hasattr(source, "realtime"):  # a recording paces itself by its stamps, in live flow only
             source.realtime = not self.lossless
         self.clock = clock or host_clock()
-        self.media = MediaTime(source, self.clock)
+        self.media = MediaTime(source, self.clock, s.start_frame, None if self.lossless else s.fps)
         """Each frame's time: the source's own where it has one, else the host clock (docs/time.md)."""
         self._read_monotonic_ns = time.monotonic_ns()
         self.resume = ResumeState(s.state_dir if self.lossless else "", s.camera_id, s.source)

@@ -21,7 +21,7 @@ from services.sources.media_time import RUN_CLOCK, VIDEO_CLOCK, MediaTime
 from services.sources.rgbd import stamp_of
 from services.sources.source import SourceInfo, open_source
 from shared import messages as m
-from shared.clock import HOST_CLOCK, MAX_DRIFT_NS, HostClock
+from shared.clock import HOST_CLOCK, MAX_DRIFT_NS, HostClock, host_clock
 from shared.procs import wait_for
 
 T0 = "1305031102.175304"  # fr1/desk's first stamp: 2011, far from any wall clock now
@@ -228,3 +228,42 @@ def test_two_live_synthetic_cameras_report_their_skew_on_one_mapping(mesh, tmp_p
     assert a.info["clock_mapping"] == b.info["clock_mapping"]  # one mapping for the host
     assert all(math.isfinite(s.gauges["clock_skew_ms"]) for s in (a, b))
     assert b.gauges["clock_skew_ms"] <= 0  # stamped by the host clock as it renders, before the read ends
+
+
+def test_a_video_run_from_a_start_frame_starts_at_its_run_start(tmp_path):
+    """--start-frame 15 of a 10 fps video: the first frame is at the run's start, as index / fps
+    gave it, not 1.5 s after it (a restarted live camera would stamp below its last run)."""
+    import cv2
+
+    from services.sources.source import open_source
+
+    video = tmp_path / "v.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter.fourcc(*"MJPG"), 10, (64, 48))
+    for i in range(30):
+        writer.write(np.full((48, 64, 3), i * 8, np.uint8))
+    writer.release()
+    source = open_source(str(video))
+    source.seek(15)
+    source.read()
+    got = MediaTime(source, host_clock(), start_frame=15).stamp(0, 0, run_start_ns=1_000_000_000_000_000_000)
+    assert got.stamp_ns == 1_000_000_000_000_000_000
+
+
+def test_a_live_camera_playing_a_video_faster_stamps_at_its_own_pace(tmp_path):
+    """--fps 20 of a 10 fps video in live flow: frame 10 is 0.5 s after the run's start (the
+    host's clock), not 1 s (the file's), or the stamps would run ahead of the host by 0.5 s a
+    second and a restarted camera would stamp below its last run."""
+    import cv2
+
+    from services.sources.source import open_source
+
+    video = tmp_path / "v.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter.fourcc(*"MJPG"), 10, (64, 48))
+    for i in range(30):
+        writer.write(np.full((48, 64, 3), i * 8, np.uint8))
+    writer.release()
+    source = open_source(str(video))
+    for _ in range(11):
+        source.read()
+    got = MediaTime(source, host_clock(), paced_fps=20).stamp(10, 0, run_start_ns=1_000_000_000_000_000_000)
+    assert got.stamp_ns == 1_000_000_000_500_000_000
