@@ -31,6 +31,8 @@ class CameraPolicy:
     """The longest a camera's frame waits for the other cameras' frames of its media time."""
     start_wait_s: float = 0.0
     """After the first frame: hold every camera's frames this long, for cameras started later."""
+    fusion_cameras: frozenset[str] = frozenset()
+    """The cameras that will come, where known: the start wait ends once each has sent."""
 
 
 class Cameras:
@@ -68,7 +70,12 @@ class Cameras:
         self.on_first_frame = on_first_frame
         # Every camera's frames are tracked in media-time order (reorder.py): fusion across
         # cameras then sees the same sequence on every machine and layout.
-        self.order = FusionOrder(self._apply_ordered, max_wait_s=policy.fusion_wait_s, start_wait_s=policy.start_wait_s)
+        self.order = FusionOrder(
+            self._apply_ordered,
+            max_wait_s=policy.fusion_wait_s,
+            start_wait_s=policy.start_wait_s,
+            cameras=policy.fusion_cameras,
+        )
 
     def _camera(self, camera_id: str) -> CameraState | None:
         cam = self.state.cameras.get(camera_id)
@@ -196,6 +203,13 @@ class Cameras:
         if not self.order.holds(camera_id):
             self.publisher.flush(camera_id, cam)
         return applied
+
+    def fill_order_stats(self, counters: MutableMapping[str, int], gauges: MutableMapping[str, float]) -> None:
+        """The media-time order's figures: frames applied late (a camera that joined late), waits
+        given up on (a silent camera), frames waiting now."""
+        counters["fusion_order_late"] = self.order.stats.late
+        counters["fusion_order_waited_out"] = self.order.stats.waited_out
+        gauges["fusion_order_held"] = float(self.order.order.pending())
 
     def reset_counts(self) -> None:
         """Restart the unique counts (a stats query with ``?reset``)."""

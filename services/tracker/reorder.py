@@ -155,12 +155,15 @@ class MediaTimeOrder:
     once, never dropped. Cameras not yet heard from cannot be waited for unless named in
     ``expect``; ``start_wait_s`` holds everything (bounded by ``max_count``) that long after the
     first item, so that cameras started up to that much later are still fused in order. The
-    start wait ends early once every camera named in ``expect`` has sent (``up`` knows them all).
+    start wait ends early once every camera of ``cameras`` (the cameras declared to come, where
+    they are known), or else every camera named in ``expect``, has sent.
     """
 
     max_wait_s: float = 1.0
     max_count: int = 1024
     start_wait_s: float = 0.0
+    cameras: frozenset[str] = frozenset()
+    """Every camera that will come, where the settings name them: waited for from the start."""
     stats: MediaOrderStats = field(default_factory=MediaOrderStats)
     _first_push: float | None = None
     _expected: set[str] = field(default_factory=set)
@@ -168,6 +171,10 @@ class MediaTimeOrder:
     _held: dict[str, deque[tuple[int, float, object]]] = field(default_factory=dict)
     _ended: set[str] = field(default_factory=set)
     _released_ns: int | None = None
+
+    def __post_init__(self) -> None:
+        for camera_id in sorted(self.cameras):
+            self.expect(camera_id)
 
     def expect(self, camera_id: str) -> None:
         """Wait for this camera too, from now on (until it sends, ends or the wait runs out)."""
@@ -222,7 +229,8 @@ class MediaTimeOrder:
         """Still in the start wait: cameras not heard from yet may come."""
         if self._first_push is None or now - self._first_push >= self.start_wait_s:
             return False
-        return not (self._expected and self._expected <= self._heard | self._ended)
+        awaited = self.cameras or self._expected
+        return not (awaited and awaited <= self._heard | self._ended)
 
     def flush(self) -> list:
         """Everything held, in media-time order (the end of the tracker)."""
@@ -256,9 +264,16 @@ class FusionOrder:
     may be acknowledged or checkpointed as applied only below ``applied_below``.
     """
 
-    def __init__(self, apply, max_wait_s: float = 1.0, max_count: int = 1024, start_wait_s: float = 0.0):
+    def __init__(
+        self,
+        apply,
+        max_wait_s: float = 1.0,
+        max_count: int = 1024,
+        start_wait_s: float = 0.0,
+        cameras: frozenset[str] = frozenset(),
+    ):
         self.apply = apply
-        self.order = MediaTimeOrder(max_wait_s, max_count, start_wait_s)
+        self.order = MediaTimeOrder(max_wait_s, max_count, start_wait_s, cameras)
 
     def _run(self, ready: list) -> int:
         for msg in ready:

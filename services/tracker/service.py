@@ -115,6 +115,14 @@ class TrackerSettings(CommonSettings, kw_only=True, forbid_unknown_fields=True):
             ge=0,
         ),
     ] = 10.0
+    fusion_cameras: Annotated[
+        list[str],
+        Meta(
+            description="the ids of the cameras whose frames are fused, where known: they are waited for"
+            " from the start, and the start wait ends once each has sent (else once each camera whose"
+            " Status was seen has)"
+        ),
+    ] = []
     zones: Annotated[
         list[ZoneSpec],
         Meta(description="zones (the settings file's [[zones]] tables): enter, exit and loiter events and counts"),
@@ -200,6 +208,7 @@ class TrackerService:
                 camera_ttl_s=s.camera_ttl_s,
                 fusion_wait_s=s.lossless_fusion_wait_s if self.lossless else s.fusion_wait_s,
                 start_wait_s=s.lossless_start_wait_s if self.lossless else 0.0,
+                fusion_cameras=frozenset(s.fusion_cameras),
             ),
             self.state,
             self.publisher,
@@ -342,6 +351,7 @@ class TrackerService:
 
     def _update_stats(self) -> None:
         fill_stats(self.state, self.svc.counters, self.svc.gauges, self.svc.info)
+        self.cameras.fill_order_stats(self.svc.counters, self.svc.gauges)
         # Only what is already here counts as waiting: a seq the reorderer waits for is the camera's.
         self.svc.gauges["work_waiting"] = float(self.inbox.qsize())
 

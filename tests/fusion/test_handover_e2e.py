@@ -6,7 +6,9 @@ The recordings are TUM folders written here (tests/fusion/handover_scene.py) fro
 crops at known positions; their timestamps are media time (2011), not the wall clock. Layout 1
 is ``visionmesh up`` with both cameras from one settings file. Layout 2 is the services started
 one by one, two detector replicas, and camB started only once camA has sent frames: the tracker
-must fuse on the folders' own clock, in media-time order, to give the same events.
+must fuse on the folders' own clock, in media-time order, to give the same events. Both layouts
+name the cameras to the tracker (``--fusion-cameras``): its start wait then lasts until each has
+sent, however much later one starts.
 """
 
 from __future__ import annotations
@@ -77,6 +79,8 @@ def _up_layout(recordings, shared_data, tmp: Path) -> tuple[dict, list[tuple]]:
         str(events),
         "--http",
         f"127.0.0.1:{free_port()}",
+        "--tracker-args",
+        f"--fusion-cameras {','.join(hs.CAMERAS)}",
         *QUIET,
     )
     try:
@@ -101,7 +105,7 @@ def _one_by_one_layout(recordings, mesh, yolox_model, tmp: Path) -> tuple[dict, 
         "--stats-log-s",
         "0",
     )
-    mesh.start("tracker", "tracker", "--flow", "lossless")
+    mesh.start("tracker", "tracker", "--flow", "lossless", "--fusion-cameras", ",".join(hs.CAMERAS))
     for i in range(2):
         mesh.start(
             f"detector-{i}", "detector", "--model", str(yolox_model), "--classes", "person", "--flow", "lossless"
@@ -144,12 +148,6 @@ def _one_by_one_layout(recordings, mesh, yolox_model, tmp: Path) -> tuple[dict, 
     return json.loads(summary.read_text()), _events(events)
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="needs TUM sources stamped with the folders' own timestamps (services/sources/rgbd.py) and the"
-    " tracker service applying frames through reorder.FusionOrder with a start wait (services/tracker/);"
-    " without them a camera started later is fused on a shifted clock and a lagging stream splits an object",
-)
 def test_handovers_count_each_person_once_in_two_layouts(recordings, shared_data, mesh, yolox_model, tmp_path):
     (tmp_path / "up").mkdir()
     (tmp_path / "mesh").mkdir()
