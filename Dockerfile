@@ -18,7 +18,7 @@ RUN groupadd --system --gid 10001 visionmesh \
 WORKDIR /app
 COPY pyproject.toml ./
 RUN mkdir -p shared services bench && touch shared/__init__.py services/__init__.py bench/__init__.py README.md \
-    && pip install . && pip uninstall -y visionmesh && rm -rf /app/*
+    && pip install ".[all]" && pip uninstall -y visionmesh && rm -rf /app/*
 
 # Assets are fetched at build time and checked against their sha256 pins (shared/assets.py),
 # into /assets, laid out as an assets folder (models/, videos/). Only assets.py (the pins) and
@@ -36,14 +36,6 @@ COPY shared ./shared
 COPY services ./services
 COPY bench ./bench
 RUN pip install --no-deps . && rm -rf build *.egg-info
-
-# The tracker's update step is compiled by numba. Compile it here, into a cache the service
-# user owns, so that no container spends its first seconds (tens, on a small machine) on it.
-# NUMBA_CPU_NAME=generic: code for any x86-64 (or arm64) CPU, so that the cache built here is
-# valid on the host that runs the image, whatever its CPU model.
-ENV NUMBA_CACHE_DIR=/opt/numba-cache NUMBA_CPU_NAME=generic
-RUN mkdir -p /opt/numba-cache && cd / && python -c "from services.tracker.byte_tracker import warm; warm()" \
-    && chown -R 10001:10001 /opt/numba-cache
 
 USER 10001:10001
 WORKDIR /var/lib/visionmesh
