@@ -190,6 +190,22 @@ def test_a_camera_ends_its_tracks_only_once_its_last_frame_is_tracked():
     assert ends and all(e.seq <= 9 for e in ends)
 
 
+def test_declared_cameras_hold_the_start_until_each_has_sent():
+    policy = CameraPolicy(
+        lossless=True, fusion_wait_s=10.0, start_wait_s=10.0, fusion_cameras=frozenset({"camA", "camB"})
+    )
+    parts = Parts(policy=policy)
+    a, b = walk(20, "camA"), walk(20, "camB", START_NS + FRAME_NS // 2)
+    parts.cameras.on_camera_running("camA")  # camB's Status has not come yet: it starts later
+    run(parts, a)
+    assert parts.outputs.sent_tracks == []
+    run(parts, b, 1.0)
+    parts.cameras.flush_all()
+    order = [(t.stamp_ns, t.camera_id) for t in parts.outputs.sent_tracks]
+    assert order == sorted(order) and len(order) == 40
+    assert parts.cameras.order.stats.late == 0
+
+
 def test_one_camera_is_tracked_at_once():
     parts = Parts(policy=CameraPolicy(lossless=True, fusion_wait_s=10.0, start_wait_s=10.0))
     parts.cameras.on_camera_running("cam0")
