@@ -50,7 +50,12 @@ class Entry:
 _TOPICS = "services.tools.topics"
 
 ENTRIES: tuple[Entry, ...] = (
-    Entry("up", "services.up.launcher", "start the whole pipeline locally and supervise it", "UpSettings"),
+    Entry(
+        "up",
+        "services.up.launcher",
+        "start the whole pipeline locally and supervise it",
+        "services.up.settings:UpSettings",
+    ),
     Entry(
         "camera",
         "services.camera.service",

@@ -11,12 +11,17 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 
-if TYPE_CHECKING:
-    from services.mot.track_mot import GroundTruth
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """A MOTChallenge gt.txt."""
+
+    rows: np.ndarray  # (K, 8) frame, id, x, y, w, h, consider-flag, class
+    mot15: bool  # no class column: every row is a pedestrian
+
 
 __all__ = ["DISTRACTORS", "EvalResult", "Metrics", "MotError", "box_iou_xywh", "combine", "evaluate", "format_table"]
 

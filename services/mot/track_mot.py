@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import configparser
-import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -25,6 +24,7 @@ import numpy as np
 from services.mot.evaluate import (
     DISTRACTORS,
     EvalResult,
+    GroundTruth,
     Metrics,
     MotError,
     box_iou_xywh,
@@ -52,7 +52,6 @@ __all__ = [
     "find_seqinfo",
     "format_table",
     "half_val_frames",
-    "main",
     "read_detections",
     "read_gt",
     "read_seqinfo",
@@ -98,14 +97,6 @@ class SeqInfo:
     seq_length: int
     im_width: int = 0
     im_height: int = 0
-
-
-@dataclass(frozen=True)
-class GroundTruth:
-    """A MOTChallenge gt.txt."""
-
-    rows: np.ndarray  # (K, 8) frame, id, x, y, w, h, consider-flag, class
-    mot15: bool  # no class column: every row is a pedestrian
 
 
 @dataclass(frozen=True)
@@ -399,14 +390,3 @@ def _run(args: argparse.Namespace) -> int:
             rows.append(("COMBINED", combine([r for _, r in scored]).metrics))
         print(format_table(rows))
     return 0
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m services.mot.track_mot``: the ``visionmesh track-mot`` command itself."""
-    from services.cli import main as visionmesh
-
-    return visionmesh(["track-mot", *(sys.argv[1:] if argv is None else argv)])
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -195,7 +195,7 @@ def _communicate(proc: subprocess.Popen, request: bytes, stopped: Callable[[], b
 
 def main() -> int:
     """The pre-flight child: a Request on stdin, an Answer on stdout."""
-    from services.up.launcher import UpSettings
+    from services.up.settings import UpSettings
     from shared.zsession import init_logging
 
     init_logging()

@@ -198,7 +198,7 @@ def test_track_sequence_stamps_and_half_val_frames():
 
 def _cli(*argv):
     return subprocess.run(
-        [sys.executable, "-m", "services.mot.track_mot", *map(str, argv)],
+        [sys.executable, "-m", "services", "track-mot", *map(str, argv)],
         cwd=REPO,
         capture_output=True,
         text=True,
