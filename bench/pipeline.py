@@ -260,6 +260,13 @@ def run(quick: bool) -> list[Row]:
     return fps_rows(fps, results, reps) + live_rows(live, results, live_s)
 
 
+def _at_most(row: Row, max_ratio: float) -> Row:
+    """``row`` with a ``<= max_ratio`` target against its anchor."""
+    row.target = f"<= {max_ratio:g}x"
+    row.met = row.ratio is not None and row.ratio <= max_ratio
+    return row
+
+
 def fps_rows(fps: dict, results: dict, reps: int) -> list[Row]:
     pipe, mono = results["pipeline"], results["monolith"]
     layout = f"{mono[0]['workers']} workers x {mono[0]['threads']} thread"
@@ -300,28 +307,54 @@ def fps_rows(fps: dict, results: dict, reps: int) -> list[Row]:
             "ms",
             note="the same model, frames and layout",
         ),
-        ratio_row(
-            BENCH,
-            "CPU per frame, all processes",
-            per_run("cpu_ms_per_frame"),
-            "pipeline",
-            "monolith",
-            "ms",
-            note="user+system over the same span as fps, launcher included",
+        _at_most(
+            ratio_row(
+                BENCH,
+                "CPU per frame, all processes",
+                per_run("cpu_ms_per_frame"),
+                "pipeline",
+                "monolith",
+                "ms",
+                note="user+system over the same span as fps, launcher included",
+            ),
+            1.15,
         ),
-        ratio_row(
-            BENCH,
-            "peak RSS, sum of processes",
-            {
-                "pipeline": [sum(p["peak_rss_mb"].values()) for p in pipe],
-                "monolith": [m_["peak_rss_mb"] for m_ in mono],
-            },
-            "pipeline",
-            "monolith",
-            "MB",
-            note="VmHWM of each process, summed",
+        _at_most(
+            ratio_row(
+                BENCH,
+                "peak RSS, sum of processes (up included)",
+                {
+                    "pipeline": [sum(p["peak_rss_mb"].values()) for p in pipe],
+                    "monolith": [m_["peak_rss_mb"] for m_ in mono],
+                },
+                "pipeline",
+                "monolith",
+                "MB",
+                note="VmHWM of each process, summed",
+            ),
+            2.0,
+        ),
+        _at_most(
+            ratio_row(
+                BENCH,
+                "peak RSS of the heaviest service",
+                {
+                    "pipeline": [max(v for k, v in p["peak_rss_mb"].items() if k != "launcher") for p in pipe],
+                    "monolith": [m_["peak_rss_mb"] for m_ in mono],
+                },
+                "pipeline",
+                "monolith",
+                "MB",
+                note="each service's VmHWM, the largest of them against the monolith's",
+            ),
+            1.0,
         ),
     ]
+    up_rss = median([p["peak_rss_mb"].get("launcher", float("nan")) for p in pipe])
+    rows.append(
+        Row(BENCH, "peak RSS of up itself", up_rss, unit="MB", target="<= 60 MB", met=up_rss <= 60,
+            note="the supervisor: no model, no OpenCV (services/up/footprint.py)")
+    )  # fmt: skip
     for svc in SERVICES:
         values = [p["cpu_s"].get(svc, float("nan")) for p in pipe]
         rows.append(
