@@ -20,10 +20,23 @@ from collections.abc import Callable
 
 import zenoh
 
+from shared import messages as m
 from shared.service import Service
 
 Handler = Callable[[str, str, bytes, int], None]
 """``handler(key, encoding, payload, receive_ns)``, called on the worker thread."""
+
+
+def _live_copy(sample: zenoh.Sample) -> bool:
+    """A live frame on a replica's own key (``vm/<cam>/frame/<replica>``): with two or more live
+    detector replicas the camera sends each frame there and, while someone listens, on
+    ``vm/<cam>/frame`` too (docs/protocol.md), so a tap on ``vm/**`` keeps the second only.
+    A lossless frame on such a key carries its assignee: that copy is the only one, and kept."""
+    parts = str(sample.key_expr).split("/")
+    if len(parts) != 4 or parts[2] != "frame":
+        return False
+    header = m.decode_header(sample.attachment)
+    return header is not None and header.assignee == ""
 
 
 class Tap:
@@ -67,6 +80,9 @@ class Tap:
             self._on_sample(sample)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
+        if _live_copy(sample):
+            self.svc.counters["live_replica_copies"] += 1
+            return
         size = len(sample.payload)
         self.svc.counters["received"] += 1
         with self._bytes_lock:
