@@ -24,6 +24,7 @@ import zenoh
 from shared import messages as m
 from shared.keys import Keys, check_name
 from shared.settings import CommonSettings, UsageError
+from shared.zsession import query_parameters
 
 log = logging.getLogger("visionmesh")
 _CONTROL = re.compile(r"[\x00-\x1f\x7f]")
@@ -308,8 +309,7 @@ class Service:
             self.log.debug("status not published: %r", exc)
 
     def _on_stats_query(self, query: zenoh.Query) -> None:
-        params = str(query.parameters)
-        if "reset" in params.split(";"):
+        if "reset" in query_parameters(query):
             if self._on_reset is not None:
                 self._on_reset()
         # Our own key: replies to a wildcard query under its key would be merged into one.

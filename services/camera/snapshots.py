@@ -20,18 +20,10 @@ import zenoh
 
 from shared import messages as m
 from shared.frames import frame_image, jpeg_crop
+from shared.zsession import query_parameters
 
 RING = 16
 """Recent frames kept for live queries (about half a second at 30 fps)."""
-
-
-def parse_selector(parameters: str) -> dict[str, str]:
-    out = {}
-    for part in parameters.split(";"):
-        name, _, value = part.partition("=")
-        if name:
-            out[name] = value
-    return out
 
 
 class Snapshots:
@@ -77,7 +69,7 @@ class Snapshots:
         return frame
 
     def _answer(self, query: zenoh.Query) -> None:
-        params = parse_selector(str(query.parameters))
+        params = query_parameters(query)
         frame = self._find(params)
         if frame is None:
             self.svc.counters["snapshot_misses"] += 1

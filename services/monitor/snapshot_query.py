@@ -7,6 +7,7 @@ import numpy as np
 import zenoh
 
 from shared import messages as m
+from shared import zsession
 from shared.frames import MAX_PIXELS, jpeg_dimensions
 from shared.keys import Keys
 
@@ -19,7 +20,8 @@ class SnapshotQuery:
         self.session, self.keys, self.counters, self.timeout_s = session, keys, counters, timeout_s
 
     def __call__(self, camera_id: str, seq: int | None, stream: str) -> tuple[m.FrameHeader, np.ndarray] | None:
-        selector = self.keys.snapshot(camera_id) + (f"?seq={seq};stream={stream}" if seq is not None else "")
+        key = self.keys.snapshot(camera_id)
+        selector = zsession.selector(key, seq=seq, stream=stream) if seq is not None else zsession.selector(key)
         for reply in self.session.get(selector, timeout=self.timeout_s):
             if reply.ok is None:
                 continue
