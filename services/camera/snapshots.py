@@ -37,8 +37,7 @@ class Snapshots:
         self.lock = threading.Lock()
         self.queries: queue.Queue = queue.Queue(maxsize=64)
         self._queryable = session.declare_queryable(key, self._on_query)
-        self._worker = threading.Thread(target=self._loop, name="snapshots", daemon=True)
-        self._worker.start()
+        self._worker = svc.worker("snapshot", self._step)
 
     def add(self, frame: m.Frame) -> None:
         with self.lock:
@@ -96,17 +95,16 @@ class Snapshots:
         query.reply(query.key_expr, data, encoding=zenoh.Encoding.IMAGE_JPEG, attachment=header)
         self.svc.counters["snapshots_served"] += 1
 
-    def _loop(self) -> None:
-        while not self.svc.stop_event.is_set():
-            try:
-                query = self.queries.get(timeout=0.2)
-            except queue.Empty:
-                continue
-            with self.svc.guard("snapshot"):
-                try:
-                    self._answer(query)
-                finally:
-                    query.drop()
+    def _step(self) -> None:
+        """One query answered (Service.worker guards it, counting a failure as snapshot_errors)."""
+        try:
+            query = self.queries.get(timeout=0.2)
+        except queue.Empty:
+            return
+        try:
+            self._answer(query)
+        finally:
+            query.drop()
 
     def close(self) -> None:
         self._queryable.undeclare()

@@ -184,10 +184,8 @@ class Bridge:
             self._camera(cam)
         if s.scheme == "rmw_zenoh":
             self.node.watch_type_hashes(self._on_conflict)
-        self._threads = [
-            threading.Thread(target=self._results_loop, name="results", daemon=True),
-            threading.Thread(target=self._images_loop, name="images", daemon=True),
-        ]
+        self._threads: list[threading.Thread] = []  # started in run(), through Service.worker
+        self._last_watch = 0.0
 
     # -- callbacks: hand over and return -------------------------------------------------------
     def _on_result(self, sample: zenoh.Sample) -> None:
@@ -273,26 +271,26 @@ class Bridge:
         self.svc.counters[counter] += 1
 
     # -- workers -----------------------------------------------------------------------------------
-    def _results_loop(self) -> None:
+    def _results_step(self) -> None:
+        """One result (Detections, Tracks, CameraInfo, ZoneEvent) out to its ROS 2 topic."""
         handlers = {
             "camera_info": self._on_camera_info,
             "tracks": self._on_tracks,
             "detections": self._on_detections,
             "zones": self._on_zone_event,
         }
-        while not self.svc.stop_event.is_set():
-            try:
-                sample = self.work.get(timeout=0.2)
-            except queue.Empty:
-                continue
-            try:
-                cam, stream = self.svc.keys.parse(sample.key_expr)
-            except ValueError:
-                continue
-            topics = self._camera(cam)
-            handler = handlers.get(stream)
-            if topics is not None and handler is not None:
-                handler(sample, cam, topics)
+        try:
+            sample = self.work.get(timeout=0.2)
+        except queue.Empty:
+            return
+        try:
+            cam, stream = self.svc.keys.parse(sample.key_expr)
+        except ValueError:
+            return
+        topics = self._camera(cam)
+        handler = handlers.get(stream)
+        if topics is not None and handler is not None:
+            handler(sample, cam, topics)
 
     def _on_camera_info(self, sample: zenoh.Sample, cam: str, topics: CameraTopics) -> None:
         info = self.svc.decode(sample, m.CameraInfo)
@@ -354,20 +352,19 @@ class Bridge:
                 t.frames_sub = None
                 self.svc.log.info("%s: no ROS subscriber for images: frames unsubscribed", cam)
 
-    def _images_loop(self) -> None:
-        last_watch = 0.0
-        while not self.svc.stop_event.is_set():
-            if self.watch.is_set() or time.monotonic() - last_watch > 1.0:
-                last_watch = time.monotonic()
-                self._watch_frames()
-            sample = self.frames.take(timeout=0.2)
-            self.svc.counters["frames_skipped"] = self.frames.replaced  # newest wins: older ones skipped
-            if sample is None:
-                continue
-            frame = self.svc.decode(sample, m.Frame)
-            topics = self.cams.get(frame.camera_id) if frame is not None else None
-            if topics is not None:
-                self._send_image(frame, topics)
+    def _images_step(self) -> None:
+        """The newest frame of a watched camera out as a ROS 2 image (newest wins)."""
+        if self.watch.is_set() or time.monotonic() - self._last_watch > 1.0:
+            self._last_watch = time.monotonic()
+            self._watch_frames()
+        sample = self.frames.take(timeout=0.2)
+        self.svc.counters["frames_skipped"] = self.frames.replaced  # newest wins: older ones skipped
+        if sample is None:
+            return
+        frame = self.svc.decode(sample, m.Frame)
+        topics = self.cams.get(frame.camera_id) if frame is not None else None
+        if frame is not None and topics is not None:
+            self._send_image(frame, topics)
 
     def _send_image(self, frame: m.Frame, t: CameraTopics) -> None:
         """The frame as it came on the topic of its kind; converted only for a topic that has a
@@ -393,8 +390,7 @@ class Bridge:
 
     # -- lifecycle ---------------------------------------------------------------------------------
     def run(self) -> int:
-        for thread in self._threads:
-            thread.start()
+        self._threads = [self.svc.worker("results", self._results_step), self.svc.worker("images", self._images_step)]
         self.svc.ready()
         self.svc.stop_event.wait()
         return 0
