@@ -238,6 +238,8 @@ def fill_stats(
     counters["reorder_gaps"] = sum(c.reorder.stats.gaps for c in cams.values())
     counters["reorder_duplicates"] = sum(c.reorder.stats.duplicates for c in cams.values())
     counters["seq_jumps"] = sum(c.reorder.stats.jumps for c in cams.values())
+    # Boxes a frame's cost bound left out (a pile of thousands of overlapping boxes, #26).
+    counters["rejected.zenoh.shed_boxes"] = sum(c.tracker.shed_detections for c in cams.values())
     counters["work_done"] = counters["frames_tracked"]
     for camera_id, cam in cams.items():
         counters[f"tracked.{camera_id}"] = cam.frames_tracked

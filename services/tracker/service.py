@@ -275,9 +275,9 @@ class TrackerService:
             return 70
 
     def _run(self) -> int:
-        spent = warm()  # compiled once after an install: before ready, not in the first frame
-        if spent > 2.0:
-            self.svc.log.info("compiled the tracker's update step in %.0f s (cached for the next start)", spent)
+        self.svc.info["starting"] = "warming the tracker"
+        warm()  # numpy's first calls, before ready rather than in the first frame (~1 ms: nothing compiles)
+        self.svc.info.pop("starting", None)
         self.svc.ready()
         self._send_acks()  # a restored run tells its cameras what it needs again, first thing
         rate = RateWindow()

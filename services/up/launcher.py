@@ -75,6 +75,9 @@ def plan(
     instances = _instances(s, wanted, list(by_id))
     ports = {inst: free_port() for inst in instances + ["up"]}
     children = [_child(inst, s, ports, by_id.get(inst), wanted, state_dir, settings_file) for inst in instances]
+    for child in children:  # the tracker fuses every camera up starts: it waits for each at the start
+        if _service_of(child) == "tracker" and by_id:
+            child.argv += ["--fusion-cameras", ",".join(by_id)]
     if settings_file:
         problems.extend(problems.check(check_file, settings_file) or [])
     specs = [ChildSpec(_service_of(c), c.argv[4:], c.env) for c in children]
