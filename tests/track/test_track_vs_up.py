@@ -9,25 +9,13 @@ import csv
 import json
 from pathlib import Path
 
-import cv2
 import pytest
 
 from shared.procs import ManagedProcess, free_port
 from tests.helpers_up import DEMO_VIDEO, LOSSLESS_ONCE, QUIET, on_assets, start_up
+from tests.reliability.lossless_run import PERSONS
+from tests.reliability.lossless_run import frame_count as count_frames
 from tests.track.helpers import REPO, track_argv
-
-PERSONS = 6
-"""The demo video's description (data/SOURCES.md, shared/README.md): six people walk through."""
-
-
-def count_frames(path: Path) -> int:
-    """Frames OpenCV decodes from ``path``, one by one (not the container's own count)."""
-    cap = cv2.VideoCapture(str(path))
-    n = 0
-    while cap.grab():
-        n += 1
-    cap.release()
-    return n
 
 
 def objects(events: list[dict]) -> set[tuple[int, str, str]]:
