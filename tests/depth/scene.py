@@ -55,13 +55,18 @@ def extrinsics_text(name: str) -> str:
     return " ".join(f"{v:.9f}" for v in camera_pose(name).as_list())
 
 
-def person_crops(images: Path) -> list[np.ndarray]:
+def cut(images: Path, boxes: list[tuple[str, tuple[int, int, int, int]]]) -> list[np.ndarray]:
+    """The crops ``(image name, box)`` of the COCO images in ``images``."""
     out = []
-    for name, (x1, y1, x2, y2) in PERSON_CROPS:
+    for name, (x1, y1, x2, y2) in boxes:
         img = cv2.imread(str(images / name), cv2.IMREAD_COLOR)
         assert img is not None, name
         out.append(img[y1:y2, x1:x2].copy())
     return out
+
+
+def person_crops(images: Path) -> list[np.ndarray]:
+    return cut(images, PERSON_CROPS)
 
 
 def scene(images: Path, camera: str, **options) -> Scene:

@@ -23,6 +23,7 @@ from scipy.spatial.transform import Rotation
 
 from services.sources.synthetic_rgbd import Figure, Scene
 from shared.geometry import Intrinsics, StaticTransform
+from tests.depth.scene import cut
 
 CROPS = [  # (image, the model's own box on it)
     ("000000007511.jpg", (379, 242, 508, 480)),
@@ -90,12 +91,7 @@ def extrinsics_text(camera: str) -> str:
 
 
 def crops(images: Path) -> list[np.ndarray]:
-    out = []
-    for name, (x1, y1, x2, y2) in CROPS:
-        img = cv2.imread(str(images / name), cv2.IMREAD_COLOR)
-        assert img is not None, name
-        out.append(img[y1:y2, x1:x2].copy())
-    return out
+    return cut(images, CROPS)
 
 
 def scene(images: Path, camera: str) -> Scene:
