@@ -118,7 +118,7 @@ def run(quick: bool = False) -> list[Row]:
             row = Row(BENCH, f"start to first track, {label}", ours, anchor, "monolith", "s")
             row.target = f"<= 1.5x and <= {limit:g} s"
             row.met = ours <= 1.5 * anchor and ours <= limit
-            row.note = f"up --flow lossless on the demo to the first 'new' event at a peer; median of {reps}"
+            row.note = f"up --flow lossless on the demo to the monitor's first counted object; median of {reps}"
             row.samples = {k: [round(v, 3) for v in vs] for k, vs in values.items()}
             rows.append(row)
     return rows
