@@ -225,8 +225,8 @@ def test_dockerfile_one_image_non_root_assets_in_the_mounted_folder():
     assert 'ENTRYPOINT ["visionmesh"]' in lines
     # Dependencies are installed before the code is copied in, so code changes rebuild fast.
     first_code_copy = next(i for i, line in enumerate(lines) if line.startswith("COPY services"))
-    first_install = next(i for i, line in enumerate(lines) if "pip install ." in line)
-    assert first_install < first_code_copy
+    first_install = next(i for i, line in enumerate(lines) if 'pip install ".[all]"' in line)
+    assert first_install < first_code_copy  # every stage's extra: the one image runs them all
     assets_dir = image_env()["VISIONMESH_ASSETS"]
     camera = load_compose()["services"]["camera"]
     assert ("assets", assets_dir) in mounts(camera), "the assets volume must be where the image looks"
