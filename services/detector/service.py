@@ -18,6 +18,7 @@ import zenoh
 from msgspec import Meta
 
 from services.detector.gating import MotionGate
+from services.detector.ground import GroundLocalizer, Localizers
 from services.detector.layout import layout
 from services.detector.localize import DepthLocalizer
 from services.detector.lossless_credits import Credits, LosslessIntake, open_credit_publisher
@@ -26,6 +27,7 @@ from services.detector.motion_gate import GateBook, GateConfig
 from services.detector.publish import DetectionPublisher, PostOptions, open_detections_publisher
 from services.detector.replicas import LiveIntake, ReplicaSplit, SharedFrameKey
 from services.detector.workers import WorkerPool
+from services.zones.spec import GroundSpec
 from shared import assets
 from shared.credits import DEFAULT_WINDOW
 from shared.faults import fault
@@ -125,6 +127,13 @@ class DetectorSettings(CommonSettings, kw_only=True, forbid_unknown_fields=True)
         ),
     ] = []
     base_frame: Annotated[str, Meta(description="3D: the frame --extrinsics map into")] = "base_link"
+    ground: Annotated[
+        list[GroundSpec],
+        Meta(
+            description="plain cameras' ground planes (the settings file's [[ground]]): positions on the"
+            " floor in metres without depth (visionmesh calibrate)"
+        ),
+    ] = []
     depth_tolerance_ms: Annotated[
         float, Meta(description="3D: pair depth with a frame this close in time (0: half a frame period)", ge=0)
     ] = 0.0
@@ -181,7 +190,7 @@ class DetectorService:
             svc,
             detector,
             post_options(s, detector),
-            self.localizer,
+            Localizers(self.localizer, GroundLocalizer(s.ground) if s.ground else None),
             functools.partial(open_detections_publisher, svc, self.lossless),
             on_inferred=book.on_inferred if s.motion_gate else None,
             counts=counts,

@@ -19,10 +19,9 @@ import msgspec
 from services.tracker.events import ObjectEvent
 from services.zones.engine import Sighting, ZoneEngine
 from services.zones.engine import ZoneEvent as EngineEvent
-from services.zones.homography import CalibrationError, fit_ground
+from services.zones.homography import ground_planes
 from services.zones.spec import GroundSpec, LineSpec, ZoneSettings, ZoneSpec, parse_zone_settings
 from shared import messages as m
-from shared.settings import UsageError
 
 Direction = Literal["", "in", "out"]
 
@@ -40,21 +39,6 @@ def zone_settings(zones: list[ZoneSpec], lines: list[LineSpec], ground: list[Gro
     settings = parse_zone_settings(tables)
     ground_planes(settings)
     return settings
-
-
-def ground_planes(settings: ZoneSettings) -> dict[str, tuple[str, tuple[float, ...]]]:
-    """camera → (frame, image→ground homography) of each ``[[ground]]``, fitted where it gives
-    point pairs; UsageError where they give no plane."""
-    planes: dict[str, tuple[str, tuple[float, ...]]] = {}
-    for ground in settings.ground:
-        if ground.homography:
-            planes[ground.camera] = (ground.frame, tuple(ground.homography))
-            continue
-        try:
-            planes[ground.camera] = (ground.frame, fit_ground(ground.points).homography)
-        except CalibrationError as exc:
-            raise UsageError(f"ground {ground.camera}: {exc}") from None
-    return planes
 
 
 def _sighting(t: m.Track) -> Sighting:

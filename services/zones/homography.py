@@ -12,6 +12,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from services.zones.shapes import apply_homography
+from services.zones.spec import ZoneSettings
+from shared.settings import UsageError
 
 
 @dataclass(frozen=True)
@@ -45,3 +47,18 @@ def fit_ground(pairs: Sequence[Sequence[float]]) -> GroundFit:
         mapped = apply_homography(flat, (u, v))
         errors.append(math.inf if mapped is None else math.hypot(mapped[0] - x, mapped[1] - y))
     return GroundFit(flat, math.sqrt(sum(e * e for e in errors) / len(errors)), max(errors))
+
+
+def ground_planes(settings: ZoneSettings) -> dict[str, tuple[str, tuple[float, ...]]]:
+    """camera → (frame, image→ground homography) of each ``[[ground]]``, fitted where it gives
+    point pairs; UsageError where they give no plane."""
+    planes: dict[str, tuple[str, tuple[float, ...]]] = {}
+    for ground in settings.ground:
+        if ground.homography:
+            planes[ground.camera] = (ground.frame, tuple(ground.homography))
+            continue
+        try:
+            planes[ground.camera] = (ground.frame, fit_ground(ground.points).homography)
+        except CalibrationError as exc:
+            raise UsageError(f"ground {ground.camera}: {exc}") from None
+    return planes
