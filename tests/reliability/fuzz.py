@@ -139,6 +139,12 @@ class Fuzzer:
                 boxes=[self._box()],
                 moving_fraction=r.uniform(0, 1),
             )
+        if msg_type is m.ZoneEvent:
+            kind = r.choice(["enter", "exit", "loiter", "cross"])
+            return m.ZoneEvent(
+                camera_id=cam, tracker="fz#1", kind=kind, zone="bay", direction="in" if kind == "cross" else "",
+                track_id=3, label="person", seq=seq, stamp_ns=stamp, dwell_s=r.uniform(0, 9), speed_mps=r.uniform(0, 3),
+            )  # fmt: skip
         if msg_type is m.Status:
             return samples.status(
                 "camera",
@@ -198,6 +204,7 @@ class Fuzzer:
             m.DepthFrame: [self._depth_bad],
             m.CameraInfo: [self._camera_info_bad],
             m.Motion: [self._motion_bad],
+            m.ZoneEvent: [self._zone_bad, self._bad_enum],
             m.Status: [self._status_bad, self._bad_enum],
         }[msg_type]
         # The type-specific breakages weigh as much as the generic ones together.
@@ -237,6 +244,7 @@ class Fuzzer:
             m.DepthFrame: "data",
             m.CameraInfo: "frame_id",
             m.Motion: "stream",
+            m.ZoneEvent: "zone",
         }[msg_type]
         for _ in range(4):  # the pad's own length prefix may grow by a few bytes: trim again
             pad = target - len(_pack(d))
@@ -308,7 +316,7 @@ class Fuzzer:
 
     def _bad_enum(self, t) -> Case:
         d = _plain(self.valid(t))
-        field = {m.Frame: "encoding", m.Tracks: None, m.TrackEvent: "kind", m.Status: "state"}[t]
+        field = {m.Frame: "encoding", m.Tracks: None, m.TrackEvent: "kind", m.Status: "state", m.ZoneEvent: "kind"}[t]
         if field is None:  # Tracks: a track's state
             d["tracks"][0]["state"] = self.rng.choice(["gone", "", "TRACKED"])
         else:
@@ -485,6 +493,21 @@ class Fuzzer:
         else:
             d["boxes"] = [[math.nan, 0.0, 1.0, 1.0]]
         return self._case(f"motion:{how}", _pack(d), t)
+
+    def _zone_bad(self, t) -> Case:
+        d = _plain(self.valid(t))
+        how = self.rng.choice(["dwell_nan", "speed_inf", "dwell_negative", "zone_name", "direction"])
+        if how == "dwell_nan":
+            d["dwell_s"] = math.nan
+        elif how == "speed_inf":
+            d["speed_mps"] = math.inf
+        elif how == "dwell_negative":
+            d["dwell_s"] = -1.0
+        elif how == "zone_name":
+            d["zone"] = "bay/../x"
+        else:
+            d["direction"] = "sideways"
+        return self._case(f"zone:{how}", _pack(d), t)
 
     def _credit_bad(self, t) -> Case:
         d = _plain(self.valid(t))
