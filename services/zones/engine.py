@@ -121,6 +121,11 @@ class _Zone:
             xs, ys = [p[0] for p in spec.polygon], [p[1] for p in spec.polygon]
             self.bbox = (min(xs), min(ys), max(xs), max(ys))
 
+    def near(self, point: tuple) -> bool:
+        """Inside the zone's bounding box (the cheap test that rules most objects out)."""
+        x1, y1, x2, y2 = self.bbox
+        return x1 <= point[0] <= x2 and y1 <= point[1] <= y2
+
     def contains(self, point: tuple) -> bool:
         x, y = point[0], point[1]
         x1, y1, x2, y2 = self.bbox
@@ -168,6 +173,8 @@ class ZoneEngine:
         self.speeds: dict[tuple, tuple[float, float, int, float]] = {}
         self.object_of: dict[tuple[str, int], int] = {}
         """(camera, track) → the fused object it is part of, for the tracks that have one."""
+        self.staying: dict[tuple, set[str]] = {}
+        """Object key → the zones that remember it (the others need no look-up but a box test)."""
         self.entered: Counter[tuple[str, str]] = Counter()
         self.crossed: Counter[tuple[str, str, str]] = Counter()
 
@@ -193,18 +200,21 @@ class ZoneEngine:
         ground = self._ground_point(camera, s)
         speed = -1.0 if ground is None else self._speed(object_key, ground[1], frame.stamp_ns)
         anchors: dict[str, XY] = {}  # most shapes share one anchor: compute it once per track
+        staying = self.staying.get(track_key, ())
         for zone in self.image_zones.get(camera, ()):
             if not zone.labels or s.label in zone.labels:
                 point = anchors.get(zone.anchor) or anchors.setdefault(zone.anchor, anchor_point(s.box, zone.anchor))
-                self._zone_step(frame, zone, s, track_key, point, speed)
+                if zone.name in staying or zone.near(point):  # the rest: never inside, and not now
+                    self._zone_step(frame, zone, s, track_key, point, speed)
         for line in self.image_lines.get(camera, ()):
             if not line.labels or s.label in line.labels:
                 point = anchors.get(line.anchor) or anchors.setdefault(line.anchor, anchor_point(s.box, line.anchor))
                 self._line_step(frame, line, s, track_key, point, speed)
         if ground is None:
             return
+        staying = self.staying.get(object_key, ())
         for zone in self.ground_zones.get(ground[0], ()):
-            if not zone.labels or s.label in zone.labels:
+            if (not zone.labels or s.label in zone.labels) and (zone.name in staying or zone.near(ground[1])):
                 self._zone_step(frame, zone, s, object_key, ground[1], speed)
         for line in self.ground_lines.get(ground[0], ()):
             if not line.labels or s.label in line.labels:
@@ -221,6 +231,7 @@ class ZoneEngine:
             if not evidence:
                 return  # never inside: nothing to remember
             stay = self.stays[(zone.name, key)] = _Stay(label=s.label, observer=me)
+            self.staying.setdefault(key, set()).add(zone.name)
         if evidence == stay.inside:
             stay.differs_since = None
         else:
@@ -301,6 +312,7 @@ class ZoneEngine:
                     )
                 )
             del self.stays[key]
+            self._left(key[1], key[0])
         for key, state in list(self.sides.items()):
             if state.observer in ended:
                 heir = self._heir(key[1], ended)
@@ -312,6 +324,13 @@ class ZoneEngine:
             del self.speeds[obj]
         for track in ended:
             self.object_of.pop(track, None)
+
+    def _left(self, key: tuple, zone: str) -> None:
+        names = self.staying.get(key)
+        if names is not None:
+            names.discard(zone)
+            if not names:
+                del self.staying[key]
 
     def _heir(self, object_key: tuple, ended: set[tuple[str, int]]) -> tuple[str, int] | None:
         """For a fused object, another camera's live track of it (None for plain tracks)."""
@@ -376,6 +395,9 @@ class ZoneEngine:
             (name, tuple(key)): _Side((obs[0], obs[1]), side, tuple(last) if last else None, set(counted))
             for name, key, obs, side, last, counted in state["sides"]
         }
+        self.staying = {}
+        for name, key in self.stays:
+            self.staying.setdefault(key, set()).add(name)
         self.present = {cam: set(tracks) for cam, tracks in state["present"]}
         self.speeds = {tuple(key): (x, y, stamp, speed) for key, x, y, stamp, speed in state["speeds"]}
         self.object_of = {(cam, track): obj for cam, track, obj in state["object_of"]}
