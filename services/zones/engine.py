@@ -209,7 +209,10 @@ class ZoneEngine:
         for line in self.image_lines.get(camera, ()):
             if not line.labels or s.label in line.labels:
                 point = anchors.get(line.anchor) or anchors.setdefault(line.anchor, anchor_point(s.box, line.anchor))
-                self._line_step(frame, line, s, track_key, point, speed)
+                # The distance first: a point in the line's dead band changes nothing (no state read).
+                distance = line.distance(point)
+                if distance >= line.hysteresis or -distance >= line.hysteresis:
+                    self._line_step(frame, line, s, track_key, point, speed, distance)
         if ground is None:
             return
         staying = self.staying.get(object_key, ())
@@ -218,7 +221,10 @@ class ZoneEngine:
                 self._zone_step(frame, zone, s, object_key, ground[1], speed)
         for line in self.ground_lines.get(ground[0], ()):
             if not line.labels or s.label in line.labels:
-                self._line_step(frame, line, s, object_key, ground[1][:2], speed)
+                point = ground[1][:2]
+                distance = line.distance(point)
+                if distance >= line.hysteresis or -distance >= line.hysteresis:
+                    self._line_step(frame, line, s, object_key, point, speed, distance)
 
     # 2. zones -----------------------------------------------------------------------------------
     def _zone_step(self, frame: _Frame, zone: _Zone, s: Sighting, key: tuple, point: tuple, speed: float) -> None:
@@ -260,18 +266,23 @@ class ZoneEngine:
         stay.differs_since = None
 
     # 3. lines -----------------------------------------------------------------------------------
-    def _line_step(self, frame: _Frame, line: _Line, s: Sighting, key: tuple, point: tuple, speed: float) -> None:
+    def _line_step(
+        self, frame: _Frame, line: _Line, s: Sighting, key: tuple, point: tuple, speed: float, distance: float
+    ) -> None:
+        """``point`` is ``distance`` from the line, past its dead band on one side."""
         me = (frame.camera_id, s.track_id)
         state = self.sides.get((line.name, key))
         if state is None:
             state = self.sides[(line.name, key)] = _Side(observer=me)
         elif state.observer != me:
             return
+        if distance == 0:
+            return  # a zero dead band: exactly on the line is no side
         point = (point[0], point[1])
-        distance = line.distance(point)
-        if abs(distance) < line.hysteresis or distance == 0:
-            return  # on the line, within its dead band: no side yet
         side = 1 if distance > 0 else -1
+        if side == state.side:
+            state.last = point  # the same side: only the last point moves on
+            return
         if (
             state.side
             and side != state.side
