@@ -22,8 +22,8 @@ from shared import messages as m
 from shared.keys import Keys
 from shared.procs import free_port, wait_for
 from shared.zsession import closed_config
-from tests.harness import Proc, visionmesh
-from tests.reliability.lossless_run import VIDEO
+from tests.harness import Proc
+from tests.reliability.lossless_run import VIDEO, demo_up
 
 FRAMES = 700
 """Enough of the video for several people to come in (it has 1394 frames at 10 fps)."""
@@ -97,24 +97,12 @@ def _up_layout(shared_data: Path, settings: Path, tmp: Path) -> tuple[list[tuple
         watch = Watch(session)
         up = Proc(
             "up",
-            visionmesh(
-                "up",
+            demo_up(
+                shared_data,
                 "--settings",
                 str(settings),
-                "--source",
-                str(shared_data / VIDEO),
-                "--assets",
-                str(shared_data),
-                "--flow",
-                "lossless",
-                "--no-loop",
-                "--http",
-                "",
-                "--quiet",
                 "--log-level",
                 "warning",
-                "--listen",
-                f"tcp/127.0.0.1:{free_port()}",
                 "--tracker-args",
                 f"-e tcp/127.0.0.1:{port}",
                 "--camera-args",
