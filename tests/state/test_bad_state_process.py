@@ -56,7 +56,8 @@ CASES = {
 }
 
 
-def start_tracker(mesh, state_dir):
+def start_tracker(mesh, state_dir, *extra: str):
+    """A lossless tracker ``trk`` on ``state_dir``, once ready."""
     proc = mesh.start(
         "tracker",
         "tracker",
@@ -67,6 +68,7 @@ def start_tracker(mesh, state_dir):
         "--state-dir",
         str(state_dir),
         "--no-thumbnails",
+        *extra,
     )
     mesh.wait_ready("tracker", "trk", timeout=120, proc=proc)
     return proc

@@ -19,7 +19,7 @@ import zenoh
 from shared import messages as m
 from shared.procs import wait_for
 
-from .test_bad_state_process import detections
+from .test_bad_state_process import detections, start_tracker
 
 
 def mount_tmpfs(folder, size: str = "64k") -> None:
@@ -58,20 +58,7 @@ def test_full_state_folder_is_an_error_and_exit_70(mesh, tmp_path):
     sub = mesh.session.declare_subscriber("vm/svc/tracker/trk/status", on_status)
     proc = None
     try:
-        proc = mesh.start(
-            "tracker",
-            "tracker",
-            "--instance",
-            "trk",
-            "--flow",
-            "lossless",
-            "--state-dir",
-            str(state_dir),
-            "--no-thumbnails",
-            "--checkpoint-interval-s",
-            "0.1",
-        )
-        mesh.wait_ready("tracker", "trk", timeout=120, proc=proc)
+        proc = start_tracker(mesh, state_dir, "--checkpoint-interval-s", "0.1")
         fill(state_dir)
         pub = mesh.session.declare_publisher(
             "vm/cam0/detections", encoding=zenoh.Encoding(m.Detections.wire_encoding())
